@@ -1,0 +1,1 @@
+"""Applications behind the CLI verbs (floor 6)."""

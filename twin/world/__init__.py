@@ -1,0 +1,1 @@
+"""PyBullet world: robot, scenes, textures, renderer (floor 2)."""

@@ -1,0 +1,159 @@
+"""Photometric control laws (paper eq. 10) on the DH feature.
+
+Gauss-Newton:        v = -lambda * L^+ e = -lambda * (L^T L)^-1 L^T e
+Levenberg-Marquardt: v = -lambda * (H + mu * diag(H))^-1 L^T e,   H = L^T L
+L is evaluated at the current image (the paper's code), at the desired image (computed once,
+as ViSP's LM example) or at the mean of both (gradients averaged). The twist is the rig's,
+expressed in the rig frame F_Theta, (v, w) linear first.
+
+Sign convention (pinned by tests): e = s - s*, and moving the rig by +v for a short time changes
+s by L v, so v = -lambda L^+ e decreases ||e||.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from twin.photometric import DHFeature
+
+LAWS = ("gn", "lm")
+L_AT = ("current", "desired", "mean")
+
+#: cond(L) above this (or a non-finite L) makes a step degenerate: no twist is produced.
+COND_MAX = 1e6
+#: An image without texture: the RMS row norm of L (grey levels per m or rad) below this.
+L_RMS_MIN = 1e-3
+
+
+class DegenerateInteraction(RuntimeError):
+    """L is rank-deficient or non-finite: no safe twist can be computed."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Control law settings.
+
+    Attributes:
+        law: 'gn' (Gauss-Newton, eq. 10) or 'lm' (Levenberg-Marquardt).
+        gain: lambda > 0.
+        mu: LM damping (ignored by GN).
+        L_at: where L is evaluated: 'current', 'desired' or 'mean'.
+    """
+
+    law: str = "gn"
+    gain: float = 1.0
+    mu: float = 0.01
+    L_at: str = "current"
+
+    def __post_init__(self):
+        if self.law not in LAWS:
+            raise ValueError(f"law: expected one of {LAWS}, got {self.law!r}")
+        if self.L_at not in L_AT:
+            raise ValueError(f"L_at: expected one of {L_AT}, got {self.L_at!r}")
+        if not (np.isfinite(self.gain) and self.gain > 0):
+            raise ValueError(f"gain: expected a positive number, got {self.gain!r}")
+        if not (np.isfinite(self.mu) and self.mu >= 0):
+            raise ValueError(f"mu: expected a non-negative number, got {self.mu!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def normal_equations(LT: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """H = L^T L (6x6) and g = L^T e (6,), accumulated in float64 from a (6, N) float32 L^T."""
+    H = (LT @ LT.T).astype(np.float64)
+    g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+    return H, g
+
+
+def condition_number(H: np.ndarray) -> float:
+    """cond(L) = sigma_max / sigma_min = sqrt(cond(H)) from the normal matrix H = L^T L."""
+    if not np.all(np.isfinite(H)):
+        return float("inf")
+    ev = np.linalg.eigvalsh(H)
+    return float(np.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else float("inf")
+
+
+def solve_twist(H: np.ndarray, g: np.ndarray, config: ControlConfig, n_rows: int | None = None) -> np.ndarray:
+    """The rig twist of the chosen law from the normal equations (eq. 10).
+
+    Args:
+        H, g: normal matrix L^T L and L^T e.
+        config: the law.
+        n_rows: number of rows of L; with it, an L whose RMS row norm is below L_RMS_MIN (a
+            texture-less image) is degenerate too.
+
+    Raises:
+        DegenerateInteraction: H non-finite, L (almost) zero, or cond(L) > COND_MAX.
+    """
+    if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+        raise DegenerateInteraction("interaction matrix or error is not finite")
+    if n_rows is not None and np.sqrt(max(np.trace(H), 0.0) / max(n_rows, 1)) < L_RMS_MIN:
+        raise DegenerateInteraction("interaction matrix is zero: the images have no texture")
+    cond = condition_number(H)
+    if not cond <= COND_MAX:
+        raise DegenerateInteraction(f"interaction matrix is rank-deficient (cond(L) = {cond:.3g})")
+    A = H + config.mu * np.diag(np.diag(H)) if config.law == "lm" else H
+    v = -config.gain * np.linalg.solve(A, g)
+    if not np.all(np.isfinite(v)):
+        raise DegenerateInteraction("twist is not finite")
+    return v
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """The control law's output for one acquisition."""
+
+    v_rig: np.ndarray  # (6,) twist in the rig frame (m/s, rad/s per unit of the frame period)
+    e: np.ndarray  # (N,) photometric error s - s*
+    cost: float  # ||e||^2
+    cond: float  # cond(L_Theta)
+
+
+class PhotometricServo:
+    """DHPVS / HPVS control law: the feature, the desired acquisition and the law.
+
+    Args:
+        feature: a :class:`~twin.photometric.DHFeature` (method and lenses chosen there).
+        desired_images: the desired acquisition (I*_c1, I*_c2).
+        config: :class:`ControlConfig`.
+        desired_ranges: range maps at the desired pose (only used when L is at the desired image
+            and true depth is wanted).
+    """
+
+    def __init__(self, feature: DHFeature, desired_images, config: ControlConfig = ControlConfig(), desired_ranges=None):
+        self.feature = feature
+        self.config = config
+        self._pre_star = feature.preprocess(desired_images)
+        self.s_star = feature.features(self._pre_star)
+        self._LT_star = None
+        if config.L_at == "desired":
+            self._LT_star = feature.interaction_T(self._pre_star, desired_ranges)
+            self._H_star = (self._LT_star @ self._LT_star.T).astype(np.float64)
+
+    def step(self, images, ranges=None) -> ControlStep:
+        """One iteration: s, e = s - s*, L_Theta, v (eq. 10).
+
+        Raises:
+            DegenerateInteraction: see :func:`solve_twist`.
+        """
+        pre = self.feature.preprocess(images)
+        s = self.feature.features(pre)
+        e = s - self.s_star
+        if self.config.L_at == "current":
+            LT = self.feature.interaction_T(pre, ranges)
+        elif self.config.L_at == "desired":
+            LT = self._LT_star
+        else:
+            mean = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
+            LT = self.feature.interaction_T(mean, ranges)
+        H = self._H_star if self.config.L_at == "desired" else None
+        if H is None:
+            H, g = normal_equations(LT, e)
+        else:
+            g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+        cond = condition_number(H)
+        v = solve_twist(H, g, self.config, n_rows=e.size)
+        return ControlStep(v_rig=v, e=e, cost=float(np.dot(e.astype(np.float64), e)), cond=cond)

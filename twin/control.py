@@ -129,6 +129,7 @@ class PhotometricServo:
         self._pre_star = feature.preprocess(desired_images)
         self.s_star = feature.features(self._pre_star)
         self._LT_star = None
+        self._LT_buf = np.empty((6, feature.n_pixels), np.float32)
         if config.L_at == "desired":
             self._LT_star = feature.interaction_T(self._pre_star, desired_ranges)
             self._H_star = (self._LT_star @ self._LT_star.T).astype(np.float64)
@@ -143,12 +144,12 @@ class PhotometricServo:
         s = self.feature.features(pre)
         e = s - self.s_star
         if self.config.L_at == "current":
-            LT = self.feature.interaction_T(pre, ranges)
+            LT = self.feature.interaction_T(pre, ranges, out=self._LT_buf)
         elif self.config.L_at == "desired":
             LT = self._LT_star
         else:
             mean = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
-            LT = self.feature.interaction_T(mean, ranges)
+            LT = self.feature.interaction_T(mean, ranges, out=self._LT_buf)
         H = self._H_star if self.config.L_at == "desired" else None
         if H is None:
             H, g = normal_equations(LT, e)

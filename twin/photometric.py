@@ -49,6 +49,14 @@ class FeatureConfig:
     border_px: int = DEFAULT_BORDER_PX
     rho_m: float = 1.0
 
+    def __post_init__(self):
+        if not (np.isfinite(self.blur_sigma_px) and self.blur_sigma_px >= 0):
+            raise ValueError(f"blur_sigma_px: expected a non-negative number, got {self.blur_sigma_px!r}")
+        if isinstance(self.border_px, bool) or not isinstance(self.border_px, int) or self.border_px < 0:
+            raise ValueError(f"border_px: expected a non-negative integer, got {self.border_px!r}")
+        if not (np.isfinite(self.rho_m) and self.rho_m > 0):
+            raise ValueError(f"rho_m: expected a positive range in m, got {self.rho_m!r}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -94,31 +102,34 @@ class LensFeature:
         self._Lt = (camera.au * Lx1[:, :3], camera.av * Ly1[:, :3])
         self._Lw = (camera.au * Lx1[:, 3:], camera.av * Ly1[:, 3:])
         self._A_const = self._rig_rows(config.rho_m)
+        self._tmp = np.empty((6, self.n_pixels), np.float32)
 
     @property
     def n_pixels(self) -> int:
         return int(self.flat_index.size)
 
     def _rig_rows(self, rho):
-        """(A_u, A_v), each (6, N) float32: alpha * L_x row, in the rig frame, at range rho."""
+        """(A_u, A_v), each (6, N) float32: -alpha * L_x row, in the rig frame, at range rho
+        (the minus sign of eq. 12 folded in)."""
         rho = np.asarray(rho, dtype=float)
         rho = rho[:, None] if rho.ndim == 1 else rho
         out = []
         for Lt, Lw in zip(self._Lt, self._Lw):
             L = np.concatenate([Lt / rho, Lw], axis=1)  # (N, 6) in the lens frame
-            out.append(np.ascontiguousarray((L @ self.V_lens_rig).T, dtype=np.float32))
+            out.append(np.ascontiguousarray(-(L @ self.V_lens_rig).T, dtype=np.float32))
         return tuple(out)
 
     def intensities(self, image: np.ndarray) -> np.ndarray:
         """The lens's part of s (eq. 7) from a preprocessed image."""
         return image.reshape(-1)[self.flat_index]
 
-    def interaction_T(self, image: np.ndarray, range_m=None) -> np.ndarray:
+    def interaction_T(self, image: np.ndarray, range_m=None, out=None) -> np.ndarray:
         """(6, N) transposed rows of L_Ici @ ^{ci}V_Theta (eqs. 12-18) at a preprocessed image.
 
         Args:
             image: preprocessed float32 image.
             range_m: optional (H, W) range map (m); default the constant config.rho_m.
+            out: optional (6, N) float32 buffer to write into.
         """
         gu, gv = image_gradients(image)
         gu = gu.reshape(-1)[self.flat_index]
@@ -127,9 +138,9 @@ class LensFeature:
             Au, Av = self._A_const
         else:
             Au, Av = self._rig_rows(np.asarray(range_m, dtype=float).reshape(-1)[self.flat_index])
-        LT = Au * gu
-        LT += Av * gv
-        np.negative(LT, out=LT)
+        LT = np.multiply(Au, gu, out=out)
+        np.multiply(Av, gv, out=self._tmp)
+        LT += self._tmp
         return LT
 
 
@@ -162,8 +173,14 @@ class DHFeature:
         """s (eq. 7): stacked masked intensities of the used lenses, c1 first."""
         return np.concatenate([lf.intensities(img) for lf, img in zip(self.lenses, pre)])
 
-    def interaction_T(self, pre, ranges=None) -> np.ndarray:
+    def interaction_T(self, pre, ranges=None, out=None) -> np.ndarray:
         """L_Theta transposed, (6, N) float32 (eq. 19); ``ranges`` is None or the full
-        (c1, c2) pair of range maps."""
+        (c1, c2) pair of range maps; ``out`` an optional (6, N) float32 buffer."""
         rs = [None] * len(self.lenses) if ranges is None else [ranges[i] for i in self.used]
-        return np.concatenate([lf.interaction_T(img, r) for lf, img, r in zip(self.lenses, pre, rs)], axis=1)
+        if out is None:
+            out = np.empty((6, self.n_pixels), np.float32)
+        i = 0
+        for lf, img, r in zip(self.lenses, pre, rs):
+            lf.interaction_T(img, r, out=out[:, i : i + lf.n_pixels])
+            i += lf.n_pixels
+        return out

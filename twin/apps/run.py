@@ -1,0 +1,100 @@
+"""Execute one (run file, method) pair: build the world and plant, run the loop, write outputs.
+
+Output directory per run: ``summary.json``, ``trace.npz``, ``images/`` and ``recording.rrd``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from twin.calib import load_rig
+from twin.control import ControlConfig, PhotometricServo
+from twin.geometry import pose_from_tu
+from twin.photometric import DHFeature, FeatureConfig
+from twin.runfile import RunSpec
+from twin.servo import LoopConfig, RunInfo, StopFlag, run_loop
+from twin.sinks.progress import ProgressSink
+from twin.sinks.summary import SummarySink
+
+
+class StartError(RuntimeError):
+    """The run cannot start (unreachable or colliding start, bad scene...): a one-line reason."""
+
+
+def _analytic_world(spec: RunSpec, rig):
+    """The numpy box room and a free-flying plant (no PyBullet)."""
+    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.plants import FreeFlyingPlant
+
+    world = AnalyticBoxWorld(seed=spec.scene_seed)
+    dp = spec.plant.desired_pose
+    T_world_desired = pose_from_tu(dp.t_m, dp.thetau_deg)
+    T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
+    for name, T in (("desired", T_world_desired), ("start", T_world_start)):
+        if not world.contains(T[:3, 3], 0.2):
+            raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the analytic room with 0.2 m clearance")
+    plant = FreeFlyingPlant(T_world_start)
+    desired = [a.image for a in world.render(rig.cameras, lens_poses(T_world_desired, rig.T_flange_camera))]
+
+    def acquire(iteration, time_s):
+        return world.render(rig.cameras, lens_poses(plant.rig_pose(), rig.T_flange_camera))
+
+    return dict(plant=plant, acquire=acquire, desired_images=desired, T_world_desired=T_world_desired,
+                T_world_start=T_world_start, describe={"scene": "analytic", "seed": spec.scene_seed},
+                robot_view=None, close=lambda: None, q_desired=None, q_start=None)
+
+
+def build(spec: RunSpec, rig):
+    """World, plant and acquisition for a run spec."""
+    if spec.scene == "analytic":
+        return _analytic_world(spec, rig)
+    from twin.cell import build_cell_run
+
+    return build_cell_run(spec, rig)
+
+
+def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: StopFlag | None = None,
+            progress: bool | None = None) -> dict:
+    """Run ``method`` of ``spec``; returns the summary dict (also written to out_dir/summary.json)."""
+    out_dir = Path(out_dir)
+    rig = load_rig(spec.calib, width=spec.width)
+    feature_cfg = FeatureConfig(**spec.feature)
+    control_cfg = ControlConfig(**spec.control)
+    loop_cfg = LoopConfig(**spec.loop)
+    w = build(spec, rig)
+    try:
+        feature = DHFeature(rig.cameras, rig.T_flange_camera, feature_cfg, method)
+        servo = PhotometricServo(feature, w["desired_images"], control_cfg)
+        config = {
+            "run_file": spec.source,
+            "experiment": spec.experiment,
+            "method": method,
+            "width": spec.width,
+            "calibration": rig.to_dict(),
+            "feature": feature_cfg.to_dict(),
+            "control": control_cfg.to_dict(),
+            "loop": loop_cfg.to_dict(),
+            "plant": asdict(spec.plant),
+            "displacement": asdict(spec.displacement),
+            "world": w["describe"],
+            "events": [asdict(e) for e in spec.events],
+            "seed": spec.seed,
+            "n_pixels": feature.n_pixels,
+        }
+        header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene,
+                  "paper": spec.paper.get(method)}
+        sinks = [SummarySink(out_dir, header)]
+        if record:
+            from twin.sinks.rerun_sink import RerunSink
+
+            sinks.append(RerunSink(out_dir / "recording.rrd", name=f"{spec.experiment}-{method}", robot=w["robot_view"]))
+        sinks.append(ProgressSink(f"{spec.experiment} {method}", loop_cfg.max_iterations, force=progress))
+        info = RunInfo(T_world_desired=w["T_world_desired"], T_world_start=w["T_world_start"],
+                       desired_images=w["desired_images"], config=config, q_desired=w["q_desired"], q_start=w["q_start"])
+        run_loop(w["acquire"], w["plant"], servo, w["T_world_desired"], loop_cfg, sinks=sinks, info=info, stop=stop)
+        return sinks[0].summary
+    finally:
+        w["close"]()

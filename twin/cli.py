@@ -1,0 +1,126 @@
+"""The `twin` command line (floor 7): argument parsing only, one function per verb.
+
+Exit codes: 0 whenever a run executed, whatever its outcome; 2 with a one-line reason for bad
+input (malformed run or calibration file, unreachable start, unknown experiment...).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BLAS threads starve the renderer on 2 cores
+
+import click  # noqa: E402
+
+#: verb -> "module:attribute" of a click command, imported only when used.
+LAZY = {
+    "snapshot": "twin.apps.snapshot:snapshot",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(LAZY))
+
+    def get_command(self, ctx, name):
+        if name in LAZY:
+            mod, attr = LAZY[name].split(":")
+            return getattr(__import__(mod, fromlist=[attr]), attr)
+        return super().get_command(ctx, name)
+
+
+def fail(msg: str):
+    """Bad input: one line on stderr, exit code 2, no traceback."""
+    click.echo(f"twin: error: {msg}", err=True)
+    sys.exit(2)
+
+
+def input_errors():
+    from twin.apps.run import StartError
+    from twin.calib import CalibrationError
+    from twin.runfile import RunFileError
+
+    errs = [RunFileError, CalibrationError, StartError, FileNotFoundError]
+    try:
+        from twin.plants import StartPoseError
+
+        errs.append(StartPoseError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+@click.group(cls=LazyGroup)
+@click.version_option(package_name="twin")
+def cli():
+    """Digital twin for dual-hemispherical photometric visual servoing (DHPVS)."""
+
+
+@cli.command()
+@click.argument("which")
+@click.option("--method", default="all", type=click.Choice(["dhpvs", "hpvs-c1", "hpvs-c2", "all"]), show_default=True)
+@click.option("--width", type=int, default=None, help="px per lens (default: the run file's)")
+@click.option("--max-iter", type=int, default=None, help="iteration budget (default: the run file's)")
+@click.option("--out", default="out/replay", show_default=True, type=click.Path(file_okay=False))
+@click.option("--no-record", is_flag=True, help="skip the Rerun recording")
+def replay(which, method, width, max_iter, out, no_record):
+    """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
+    from twin.apps.replay import replay_main
+
+    try:
+        replay_main(which, method, width, max_iter, out, record=not no_record)
+    except input_errors() as exc:
+        fail(str(exc))
+
+
+@cli.command()
+@click.option("--displacement", nargs=6, type=float, required=True, help="tx ty tz (m) rx ry rz (theta*u, deg): start in desired rig frame")
+@click.option("--plant", default="arm", type=click.Choice(["arm", "free"]), show_default=True)
+@click.option("--scene", default="lab", show_default=True)
+@click.option("--desired-joints", nargs=6, type=float, default=None, help="q* (deg) for the arm; default 'ready'")
+@click.option("--desired-pose", nargs=6, type=float, default=None, help="x y z (m) rx ry rz (deg): T_world_rig* for --plant free")
+@click.option("--method", default="dhpvs", type=click.Choice(["dhpvs", "hpvs-c1", "hpvs-c2"]), show_default=True)
+@click.option("--width", type=int, default=160, show_default=True)
+@click.option("--max-iter", type=int, default=None)
+@click.option("--gain", type=float, default=None, help="lambda (1/s)")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", default="out/servo", show_default=True, type=click.Path(file_okay=False))
+@click.option("--no-record", is_flag=True)
+def servo(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out, no_record):
+    """One servo run from a displacement (start rig frame in the desired rig frame)."""
+    from twin.apps.replay import servo_main
+
+    try:
+        servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,
+                   record=not no_record)
+    except input_errors() as exc:
+        fail(str(exc))
+
+
+@cli.command()
+@click.option("--out", default="bench-out/bench.json", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--section", "sections", multiple=True, help="sections to run (default all)")
+@click.option("--quick", is_flag=True, help="few repetitions (smoke test)")
+def bench(out, sections, quick):
+    """Measure the twin's speeds and write a JSON results file."""
+    import json
+    from pathlib import Path
+
+    from twin.apps.bench import SECTIONS, run_bench
+
+    sections = sections or tuple(SECTIONS)
+    for s in sections:
+        if s not in SECTIONS:
+            fail(f"--section: expected one of {', '.join(SECTIONS)}, got {s!r}")
+    res = run_bench(sections, Path(out), quick=quick)
+    click.echo(json.dumps(res, indent=2))
+    click.echo(f"wrote {out}")
+
+
+def main():
+    cli(prog_name="twin")
+
+
+if __name__ == "__main__":
+    main()

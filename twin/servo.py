@@ -1,0 +1,315 @@
+"""The servo loop (floor 4): acquire -> feature -> L_Theta -> v -> plant -> limits -> StepRecord.
+
+The loop knows no renderer, robot or Rerun: it is handed an ``acquire`` callable, a plant, the
+control law and sinks. Sinks receive ``on_start(RunInfo)``, ``on_step(StepRecord)`` for every
+iteration and ``on_end(RunResult)`` exactly once, also when the run is interrupted or fails.
+
+Outcomes:
+    converged      the image error stalled and the final pose error meets the CS criterion
+    local_minimum  the image error stalled elsewhere
+    max_iterations the iteration budget ran out first
+    violation      the plant reported a joint / workspace / collision limit (record attached)
+    degenerate     L_Theta rank-deficient or non-finite: no twist was sent to the plant
+    interrupted    SIGINT / SIGTERM (or a stop request) before any of the above
+    error          an exception escaped (re-raised after the sinks have closed the run)
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from twin.control import DegenerateInteraction, PhotometricServo
+from twin.metrics import converged as cs_criterion
+from twin.metrics import error_dict
+
+OUTCOMES = ("converged", "local_minimum", "max_iterations", "violation", "degenerate", "interrupted", "error")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Loop settings.
+
+    Attributes:
+        max_iterations: iteration budget.
+        frame_period_s: camera frame period; the plant integrates each twist over it (1/30 s, the
+            ONE X2's video rate).
+        stall_window: iterations over which the best image error must improve ...
+        stall_rel: ... by at least this fraction, else the run has stalled.
+        min_iterations: never stall before this many iterations.
+        max_linear_mps, max_angular_dps: optional uniform twist saturation (None = off, as the
+            paper's code).
+    """
+
+    max_iterations: int = 600
+    frame_period_s: float = 1.0 / 30.0
+    stall_window: int = 30
+    stall_rel: float = 0.01
+    min_iterations: int = 10
+    max_linear_mps: float | None = None
+    max_angular_dps: float | None = None
+
+    def __post_init__(self):
+        def bad(name, want):
+            raise ValueError(f"{name}: expected {want}, got {getattr(self, name)!r}")
+
+        for name in ("max_iterations", "stall_window", "min_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "max_iterations" else 0):
+                bad(name, "a non-negative integer" if name != "max_iterations" else "a positive integer")
+        for name in ("frame_period_s",):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                bad(name, "a positive number")
+        if not (isinstance(self.stall_rel, (int, float)) and 0 <= self.stall_rel < 1):
+            bad("stall_rel", "a number in [0, 1)")
+        for name in ("max_linear_mps", "max_angular_dps"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                bad(name, "null or a positive number")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Plant(Protocol):
+    def rig_pose(self) -> np.ndarray: ...
+
+    def step(self, v_rig: np.ndarray, dt: float, iteration: int) -> Any: ...
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What sinks learn at the start of a run."""
+
+    T_world_desired: np.ndarray
+    T_world_start: np.ndarray
+    desired_images: list
+    config: dict
+    q_desired: Any = None
+    q_start: Any = None
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One iteration: the acquisition at ``T_world_rig`` and the twist computed from it."""
+
+    iteration: int
+    time_s: float
+    T_world_rig: np.ndarray
+    error: dict  # pose error at acquisition (t_mm, r_deg, norms), current rig in desired rig
+    cost: float  # ||e||^2
+    cond: float  # cond(L_Theta)
+    v_rig: np.ndarray  # twist sent to the plant (rig frame), zeros if none was sent
+    images: list  # current acquisition (c1, c2) grey images
+    q: Any = None
+    margins: dict = field(default_factory=dict)
+    violation: dict | None = None
+    timings_ms: dict = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    outcome: str
+    iterations: int
+    T_world_final: np.ndarray
+    final_error: dict
+    converged: bool
+    violation: dict | None
+    reason: str
+    wall_time_s: float
+    timings_ms: dict
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (inside :func:`stop_on_signals`) or by :meth:`set`."""
+
+    def __init__(self):
+        self._event = threading.Event()
+        self.signal_name = None
+
+    def set(self, name: str = "stop requested"):
+        self.signal_name = name
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+@contextmanager
+def stop_on_signals(flag: StopFlag):
+    """Route SIGINT and SIGTERM to ``flag`` for the duration (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    old = {}
+
+    def handler(signum, frame):
+        flag.set(signal.Signals(signum).name)
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        old[s] = signal.signal(s, handler)
+    try:
+        yield flag
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def saturate(v: np.ndarray, max_linear: float | None, max_angular_rad: float | None) -> np.ndarray:
+    """Uniformly scale a twist so that |v| <= max_linear and |w| <= max_angular (direction kept)."""
+    k = 1.0
+    if max_linear is not None:
+        n = np.linalg.norm(v[:3])
+        if n > max_linear:
+            k = min(k, max_linear / n)
+    if max_angular_rad is not None:
+        n = np.linalg.norm(v[3:])
+        if n > max_angular_rad:
+            k = min(k, max_angular_rad / n)
+    return v * k
+
+
+class _Stall:
+    """Best-cost stall detector over a sliding window."""
+
+    def __init__(self, window: int, rel: float, min_iterations: int):
+        self.window, self.rel, self.min_it = window, rel, min_iterations
+        self.best = []  # running best cost after each iteration
+
+    def update(self, cost: float) -> bool:
+        b = min(cost, self.best[-1]) if self.best else cost
+        self.best.append(b)
+        n = len(self.best)
+        if b == 0.0:
+            return True
+        if n <= max(self.window, self.min_it):
+            return False
+        return b > (1.0 - self.rel) * self.best[-1 - self.window]
+
+
+def run_loop(
+    acquire: Callable[[int, float], list],
+    plant: Plant,
+    servo: PhotometricServo,
+    T_world_desired: np.ndarray,
+    config: LoopConfig,
+    sinks=(),
+    info: RunInfo | None = None,
+    stop: StopFlag | None = None,
+    ranges: Callable[[list], list | None] | None = None,
+) -> RunResult:
+    """Run the closed loop until an outcome is reached.
+
+    Args:
+        acquire: ``acquire(iteration, time_s) -> [LensImage c1, LensImage c2]`` at the plant's
+            current state.
+        plant: moves the rig (``step(v_rig, dt, iteration)`` returns an object with
+            ``T_world_rig``, ``violation``, ``q`` and ``margins``).
+        servo: the control law with its desired acquisition.
+        T_world_desired: desired rig pose (for the pose-error metrics only: the law never sees it).
+        config: :class:`LoopConfig`.
+        sinks: objects with on_start / on_step / on_end.
+        info: passed to ``on_start``.
+        stop: a :class:`StopFlag`, checked every iteration.
+        ranges: optional ``ranges(acquisition) -> range maps`` for a true-depth L (default rho const).
+    """
+    stop = stop or StopFlag()
+    for s in sinks:
+        if info is not None:
+            s.on_start(info)
+    stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations)
+    totals = {"acquire": 0.0, "control": 0.0, "plant": 0.0, "sinks": 0.0}
+    t0 = time.perf_counter()
+    outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
+    it = 0
+    T = np.asarray(plant.rig_pose(), dtype=float)
+    last = None
+    try:
+        for it in range(config.max_iterations):
+            if stop.is_set():
+                outcome, reason = "interrupted", f"interrupted by {stop.signal_name}"
+                break
+            time_s = it * config.frame_period_s
+            T = np.asarray(plant.rig_pose(), dtype=float)
+            ta = time.perf_counter()
+            acq = acquire(it, time_s)
+            tb = time.perf_counter()
+            images = [a.image for a in acq]
+            err = error_dict(T, T_world_desired)
+            degenerate = None
+            try:
+                cs = servo.step(images, ranges(acq) if ranges else None)
+                v = saturate(cs.v_rig, config.max_linear_mps,
+                             None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
+                cost, cond = cs.cost, cs.cond
+            except DegenerateInteraction as exc:
+                degenerate = str(exc)
+                v, cost, cond = np.zeros(6), float("nan"), float("inf")
+            tc = time.perf_counter()
+            res = None
+            if degenerate is None:
+                if not np.all(np.isfinite(v)):  # never reaches the plant
+                    degenerate, v = "non-finite twist", np.zeros(6)
+                else:
+                    res = plant.step(v, config.frame_period_s, it)
+            td = time.perf_counter()
+            viol = None if res is None else getattr(res, "violation", None)
+            viol_d = viol.to_dict() if hasattr(viol, "to_dict") else viol
+            rec = StepRecord(
+                iteration=it, time_s=time_s, T_world_rig=T, error=err, cost=cost, cond=cond, v_rig=np.asarray(v, float),
+                images=images, q=None if res is None else _tolist(getattr(res, "q", None)),
+                margins={} if res is None else dict(getattr(res, "margins", {}) or {}),
+                violation=viol_d,
+                timings_ms={"acquire": 1e3 * (tb - ta), "control": 1e3 * (tc - tb), "plant": 1e3 * (td - tc)},
+            )
+            for s in sinks:
+                s.on_step(rec)
+            te = time.perf_counter()
+            for k, dtk in (("acquire", tb - ta), ("control", tc - tb), ("plant", td - tc), ("sinks", te - td)):
+                totals[k] += dtk
+            last = rec
+            if degenerate is not None:
+                outcome, reason = "degenerate", degenerate
+                it += 1
+                break
+            if viol_d is not None:
+                outcome, violation = "violation", viol_d
+                reason = f"{viol_d.get('kind')}: {viol_d.get('detail')}"
+                it += 1
+                break
+            if stall.update(cost):
+                ok = cs_criterion(error_dict(np.asarray(plant.rig_pose()), T_world_desired))
+                outcome = "converged" if ok else "local_minimum"
+                reason = f"image error improved < {100 * config.stall_rel:g}% over {config.stall_window} iterations"
+                it += 1
+                break
+        else:
+            it = config.max_iterations
+    except KeyboardInterrupt:
+        outcome, reason = "interrupted", "interrupted by KeyboardInterrupt"
+    except BaseException as exc:
+        outcome, reason = "error", f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        T_final = np.asarray(plant.rig_pose(), dtype=float)
+        final = error_dict(T_final, T_world_desired)
+        n = max(it, 1)
+        result = RunResult(
+            outcome=outcome, iterations=it, T_world_final=T_final, final_error=final, converged=cs_criterion(final),
+            violation=violation, reason=reason, wall_time_s=time.perf_counter() - t0,
+            timings_ms={k: 1e3 * v / n for k, v in totals.items()},
+        )
+        for s in sinks:
+            s.on_end(result)
+    return result
+
+
+def _tolist(q):
+    return None if q is None else [float(x) for x in np.asarray(q).ravel()]

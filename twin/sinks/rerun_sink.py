@@ -1,0 +1,141 @@
+"""Rerun recording (.rrd) of a servo run, written headless.
+
+Entities:
+    images/{c1,c2}/{desired,current,difference}   JPEG-compressed grey images (difference:
+        128 + (I - I*) / 2, so zero error is mid-grey)
+    error/cost                                     ||e||^2 (eq. 9)
+    velocity/{vx,vy,vz,wx,wy,wz}                   twist sent to the plant (rig frame)
+    pose_error/{tx,ty,tz}_mm, pose_error/{rx,ry,rz}_deg
+    conditioning/cond                              cond(L_Theta)
+    safety/<margin>                                limit margins reported by the plant
+    world/rig, world/desired, world/start          frames; world/trajectory, world/straight_line
+    world/robot                                    the URDF (viewer's loader) + per-joint transforms
+    events                                         violations and the outcome (TextLog)
+Timelines: ``iteration`` (sequence) and ``sim_time`` (duration, s).
+"""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from twin.sinks import Sink
+
+JPEG_QUALITY = 80
+VEL_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
+LENS = ("c1", "c2")
+
+
+def _u8(img) -> np.ndarray:
+    return np.clip(np.asarray(img), 0, 255).astype(np.uint8)
+
+
+class RerunSink(Sink):
+    """Writes one ``.rrd`` file per run.
+
+    Args:
+        path: output file.
+        name: recording name (application id is 'twin-dhpvs').
+        robot: optional object with ``urdf_path`` and ``joint_entity_transforms(q)`` returning
+            {entity_path: 4x4 parent->child transform} for the viewer's URDF loader.
+        trajectory_every: re-log the trajectory strip every this many iterations.
+    """
+
+    def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10):
+        import rerun as rr
+
+        self.rr = rr
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        rid = uuid.uuid5(uuid.NAMESPACE_URL, f"twin/{name}")
+        self.rec = rr.RecordingStream("twin-dhpvs", recording_id=rid)
+        self.rec.save(str(self.path))
+        self.robot = robot
+        self.every = trajectory_every
+        self.points = []
+        self.desired = None
+        self._closed = False
+
+    # --- helpers -----------------------------------------------------------------------
+
+    def _frame(self, entity, T, static=False, axis_length=0.1):
+        rr = self.rr
+        T = np.asarray(T, dtype=float)
+        self.rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=static)
+        self.rec.log(entity, rr.TransformAxes3D(axis_length), static=static)
+
+    def _image(self, entity, img, static=False):
+        rr = self.rr
+        self.rec.log(entity, rr.Image(_u8(img), color_model="L").compress(jpeg_quality=JPEG_QUALITY), static=static)
+
+    # --- hooks -------------------------------------------------------------------------
+
+    def on_start(self, info):
+        rr = self.rr
+        rec = self.rec
+        self.desired = [np.asarray(i, dtype=np.float32) for i in info.desired_images]
+        for lens, img in zip(LENS, info.desired_images):
+            self._image(f"images/{lens}/desired", img, static=True)
+        rec.log("velocity", rr.SeriesLines(names=list(VEL_NAMES)), static=True)
+        self._frame("world/desired", info.T_world_desired, static=True)
+        self._frame("world/start", info.T_world_start, static=True)
+        rec.log("world/straight_line", rr.LineStrips3D([[info.T_world_start[:3, 3], info.T_world_desired[:3, 3]]],
+                                                       colors=[[0, 200, 0]]), static=True)
+        if self.robot is not None and getattr(self.robot, "urdf_path", None):
+            try:
+                rr.log_file_from_path(self.robot.urdf_path, entity_path_prefix="world/robot", static=True, recording=rec)
+            except Exception as exc:  # noqa: BLE001 - the recording goes on without the model
+                rec.log("events", rr.TextLog(f"URDF not logged: {exc}", level="WARN"), static=True)
+
+    def on_step(self, r):
+        rr = self.rr
+        rec = self.rec
+        rec.set_time("iteration", sequence=int(r.iteration))
+        rec.set_time("sim_time", duration=float(r.time_s))
+        for i, (lens, img) in enumerate(zip(LENS, r.images)):
+            self._image(f"images/{lens}/current", img)
+            if self.desired is not None:
+                self._image(f"images/{lens}/difference", 128.0 + 0.5 * (np.asarray(img, np.float32) - self.desired[i]))
+        if np.isfinite(r.cost):
+            rec.log("error/cost", rr.Scalars(r.cost))
+        if np.isfinite(r.cond):
+            rec.log("conditioning/cond", rr.Scalars(r.cond))
+        rec.log("velocity", rr.Scalars(np.asarray(r.v_rig, dtype=float)))
+        for k, name in enumerate(("tx", "ty", "tz")):
+            rec.log(f"pose_error/{name}_mm", rr.Scalars(r.error["t_mm"][k]))
+        for k, name in enumerate(("rx", "ry", "rz")):
+            rec.log(f"pose_error/{name}_deg", rr.Scalars(r.error["r_deg"][k]))
+        for k, val in r.margins.items():
+            if isinstance(val, (int, float)) and np.isfinite(val):
+                rec.log(f"safety/{k}", rr.Scalars(float(val)))
+        self._frame("world/rig", r.T_world_rig)
+        self.points.append(np.asarray(r.T_world_rig)[:3, 3].copy())
+        if len(self.points) % self.every == 1 or self.every == 1:
+            rec.log("world/trajectory", rr.LineStrips3D([self.points], colors=[[255, 120, 0]]))
+        if self.robot is not None and r.q is not None:
+            for entity, T in self.robot.joint_entity_transforms(r.q).items():
+                rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        if r.violation is not None:
+            v = r.violation
+            rec.log("events", rr.TextLog(f"violation {v.get('kind')}: {v.get('detail')}", level="ERROR"))
+            p = v.get("point_world") or np.asarray(r.T_world_rig)[:3, 3]
+            rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[str(v.get("kind"))]))
+
+    def on_end(self, result):
+        if self._closed:
+            return
+        rr = self.rr
+        rec = self.rec
+        self.points.append(np.asarray(result.T_world_final)[:3, 3])
+        rec.log("world/trajectory", rr.LineStrips3D([self.points], colors=[[255, 120, 0]]))
+        rec.log("events", rr.TextLog(f"outcome {result.outcome}: {result.reason}", level="INFO"))
+        rec.flush()
+        rec.disconnect()
+        self._closed = True
+
+
+def quat_xyzw(R) -> np.ndarray:
+    return Rotation.from_matrix(np.asarray(R)).as_quat()

@@ -85,7 +85,7 @@ def se3_log(T) -> np.ndarray:
     w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
     th = float(np.linalg.norm(w))
     W = skew(w)
-    if th < 1e-9:
+    if th < 1e-6:
         Vinv = np.eye(3) - 0.5 * W
     else:
         Vinv = np.eye(3) - 0.5 * W + (1 / th**2) * (1 - (th * np.sin(th)) / (2 * (1 - np.cos(th)))) * (W @ W)

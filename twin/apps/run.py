@@ -51,7 +51,7 @@ def build(spec: RunSpec, rig):
     """World, plant and acquisition for a run spec."""
     if spec.scene == "analytic":
         return _analytic_world(spec, rig)
-    from twin.cell import build_cell_run
+    from twin.world.cell import build_cell_run
 
     return build_cell_run(spec, rig)
 

@@ -39,8 +39,9 @@ class RerunSink(Sink):
     Args:
         path: output file.
         name: recording name (application id is 'twin-dhpvs').
-        robot: optional object with ``urdf_path`` and ``joint_entity_transforms(q)`` returning
-            {entity_path: 4x4 parent->child transform} for the viewer's URDF loader.
+        robot: optional dict {urdf_path, T_world_base, joint_names}: the URDF is logged once through
+            the viewer's loader under ``world/robot`` and its joints are moved every step with
+            named-frame transforms (``rerun.urdf.UrdfJoint.compute_transform``).
         trajectory_every: re-log the trajectory strip every this many iterations.
     """
 
@@ -57,6 +58,7 @@ class RerunSink(Sink):
         self.every = trajectory_every
         self.points = []
         self.desired = None
+        self._joints = None
         self._closed = False
 
     # --- helpers -----------------------------------------------------------------------
@@ -84,9 +86,17 @@ class RerunSink(Sink):
         self._frame("world/start", info.T_world_start, static=True)
         rec.log("world/straight_line", rr.LineStrips3D([[info.T_world_start[:3, 3], info.T_world_desired[:3, 3]]],
                                                        colors=[[0, 200, 0]]), static=True)
-        if self.robot is not None and getattr(self.robot, "urdf_path", None):
+        self._joints = None
+        if self.robot is not None:
             try:
-                rr.log_file_from_path(self.robot.urdf_path, entity_path_prefix="world/robot", static=True, recording=rec)
+                import rerun.urdf as rru
+
+                urdf = str(self.robot["urdf_path"])
+                self._frame("world/robot", self.robot["T_world_base"], static=True, axis_length=0.0)
+                rec.log_file_from_path(urdf, entity_path_prefix="world/robot", static=True)
+                tree = rru.UrdfTree.from_file_path(urdf, entity_path_prefix="world/robot")
+                by_name = {j.name: j for j in tree.joints()}
+                self._joints = [by_name[n] for n in self.robot["joint_names"]]
             except Exception as exc:  # noqa: BLE001 - the recording goes on without the model
                 rec.log("events", rr.TextLog(f"URDF not logged: {exc}", level="WARN"), static=True)
 
@@ -115,9 +125,9 @@ class RerunSink(Sink):
         self.points.append(np.asarray(r.T_world_rig)[:3, 3].copy())
         if len(self.points) % self.every == 1 or self.every == 1:
             rec.log("world/trajectory", rr.LineStrips3D([self.points], colors=[[255, 120, 0]]))
-        if self.robot is not None and r.q is not None:
-            for entity, T in self.robot.joint_entity_transforms(r.q).items():
-                rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        if self._joints is not None and r.q is not None:
+            for joint, qi in zip(self._joints, r.q):
+                rec.log("world/robot/joint_transforms", joint.compute_transform(float(qi), clamp=False))
         if r.violation is not None:
             v = r.violation
             rec.log("events", rr.TextLog(f"violation {v.get('kind')}: {v.get('detail')}", level="ERROR"))

@@ -7,12 +7,14 @@ scene: {name: lab, seed: 0}
 plant:
   kind: arm            # the Doosan A0509 in PyBullet
   mode: physics        # velocity motors at 240 Hz, the arm lags as a real one does
-  # desired_joints_deg: q* (deg); default: robots/a0509/configurations.yaml 'ready'
+  # q* (deg): chosen by twin.apps.plan_desired (seed 0, 300 samples) so that the desired and start
+  # poses and the straight path between them are inside every limit; the paper does not give it.
+  desired_joints_deg: [54.4, 49.3, 40.7, 0.0, 90.0, 86.1]
 displacement: {t_m: [0.499, -0.185, 0.326], thetau_deg: [-2.4, -29.5, 13.6]}
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml
 feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
-control: {law: gn, gain: 1.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
+control: {law: gn, gain: 15.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
 loop: {max_iterations: 600, frame_period_s: 0.0333333333}   # the ONE X2's 30 Hz
 paper:    # what the paper reports for this experiment, for comparison
   dhpvs:

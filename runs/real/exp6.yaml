@@ -12,7 +12,7 @@ displacement: {t_m: [0.137, 0.208, -0.215], thetau_deg: [50.8, 38.7, -7.9]}
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml
 feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
-control: {law: gn, gain: 1.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
+control: {law: gn, gain: 15.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
 loop: {max_iterations: 600, frame_period_s: 0.0333333333}   # the ONE X2's 30 Hz
 events:   # ceiling lights switched off and on twice (paper: around iterations 120 and 260)
   - {iteration: 110, lights: 'off'}

@@ -1,0 +1,282 @@
+"""Limit checks: every violation kind from a constructed scenario, with the right detail; no motion after."""
+
+import json
+import math
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from twin.plants import ArmPlant
+from twin.safety import (DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor, Violation,
+                         bench_control_frame, derive_self_collision_exclusions)
+from twin.world.robot import A0509
+
+
+@pytest.fixture(scope="module")
+def client():
+    cid = p.connect(p.DIRECT)
+    yield cid
+    p.disconnect(physicsClientId=cid)
+
+
+@pytest.fixture(scope="module")
+def robot(client):
+    return A0509.load(client)
+
+
+@pytest.fixture
+def box(client):
+    """Factory for static obstacle boxes (GEOM_BOX multibodies), removed after the test."""
+    made = []
+
+    def make(center, half_extents):
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half_extents), physicsClientId=client)
+        made.append(p.createMultiBody(0, col, basePosition=list(center), physicsClientId=client))
+        return made[-1]
+
+    yield make
+    for b in made:
+        p.removeBody(b, physicsClientId=client)
+
+
+def joint_twist(robot, j, rate):
+    """The rig twist (flange frame) that moves joint j alone at ``rate`` rad/s, at the current state."""
+    J, R = robot.jacobian(), robot.flange_pose()[:3, :3]
+    v_world = J[:, j] * rate
+    return np.concatenate([R.T @ v_world[:3], R.T @ v_world[3:]])
+
+
+def drive(plant, twist_fn, n=120):
+    """Step until a violation; returns (iteration, result)."""
+    for i in range(n):
+        res = plant.step(twist_fn(), 1.0 / 30.0, i)
+        if res.violation is not None:
+            return i, res
+    raise AssertionError(f"no violation in {n} frames; margins {res.margins}")
+
+
+def assert_frozen(plant, robot, res):
+    """After a violation the arm does not move, whatever is commanded."""
+    q, T = robot.joint_positions(), robot.flange_pose()
+    assert np.all(robot.joint_velocities() == 0.0)
+    for k in range(3):
+        again = plant.step(np.array([0.3, -0.2, 0.1, 0.5, 0.4, -0.3]), 1.0 / 30.0, res.violation.iteration + 1 + k)
+        assert again.violation is res.violation
+        np.testing.assert_array_equal(robot.joint_positions(), q)
+        np.testing.assert_array_equal(again.T_world_rig, T)
+    np.testing.assert_array_equal(res.violation.q, res.q)      # stopped where the violation was seen
+
+
+def test_exclusions_derived_at_named_configurations(robot):
+    confs = [robot.named_configuration(n) for n in ("zero", "home", "ready")]
+    d = derive_self_collision_exclusions(robot, confs)
+    derived = set(d["adjacent"]) | set(d["rigid"]) | set(d["always_in_contact"])
+    assert derived == {tuple(sorted(e)) for e in DEFAULT_SELF_COLLISION_EXCLUDED}
+    assert set(d["always_in_contact"]) == {("base_link", "link_2"), ("camera_mount", "link_5")}
+
+
+def test_named_configurations_are_safe(robot):
+    mon = SafetyMonitor(robot, SafetyConfig())
+    assert len(mon.self_pairs) == 25
+    for name in ("home", "ready"):
+        robot.set_joint_positions(robot.named_configuration(name))
+        mon.invalidate()
+        viol, mg = mon.check()
+        assert viol is None, viol
+        assert mg["self_distance_m"] > 0.04 and mg["manipulability"] > 0.05
+    robot.set_joint_positions(robot.named_configuration("zero"))
+    viol, _ = mon.check()
+    assert viol.kind == "workspace" and viol.detail["bound"] == "manipulability"   # zero pose is singular
+
+
+def test_margins_are_exact_and_substep_checks_miss_nothing(robot, box):
+    """The cached/bounded queries agree with brute force: same first violation, exact full margins."""
+    table = box((0.7, 0.0, 0.0), (0.4, 0.4, 0.05))
+    cfg = SafetyConfig()
+    fast = SafetyMonitor(robot, cfg, obstacles={"table": table})
+    brute = SafetyMonitor(robot, cfg, obstacles={"table": table})
+    q0 = robot.named_configuration("ready")
+    first = {}
+    for k, s in enumerate(np.linspace(0, 1, 80)):
+        q = q0 + s * np.radians([20, 40, 30, 40, 25, 90])
+        robot.set_joint_positions(q)
+        brute.invalidate()
+        vb, mb = brute.check(k, 0.0, full=True)
+        vf, mf = fast.check(k, 0.0, full=(k % 8 == 7))
+        if vb is not None:
+            first.setdefault("brute", (k, vb.kind, vb.detail))
+        if vf is not None:
+            first.setdefault("fast", (k, vf.kind, vf.detail))
+        if k % 8 == 7:
+            for key in ("self_distance_m", "self_pair", "env_distance_m", "env_link"):
+                assert mf[key] == mb[key], (k, key)
+    assert first["brute"][0] > 10 and first["fast"] == first["brute"]
+    # exact margins against an explicit query of every pair
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    viol, mg = fast.check(0, 0.0, full=True)
+    d_all = {pair: robot.closest_distance(*pair, cfg.query_distance_m).distance for pair in fast.self_pairs}
+    pair = min(d_all, key=d_all.get)
+    assert mg["self_distance_m"] == d_all[pair] and tuple(mg["self_pair"]) == pair
+    env = robot.closest_to_body(table, cfg.query_distance_m, other_name="table")
+    env = {k: v for k, v in env.items() if k in cfg.env_collision_links}
+    assert mg["env_distance_m"] == min(v.distance for v in env.values())
+
+
+@pytest.mark.parametrize("mode", ["kinematic", "physics"])
+def test_joint_limit_j3(robot, mode):
+    """J3 driven past its limit (margin 15 deg: with Doosan's capsules the folded arm collides with
+    itself near J3 = 150 deg, before the default 2-deg margin of the 160-deg limit)."""
+    robot.set_joint_positions(np.radians([0, 0, 135, 90, 60, 0]))
+    mon = SafetyMonitor(robot, SafetyConfig(joint_margin_deg=15.0))
+    plant = ArmPlant(robot, mon, mode=mode)
+    i, res = drive(plant, lambda: joint_twist(robot, 2, 1.0))
+    v = res.violation
+    assert v.kind == "joint_limit"
+    assert v.detail["joint"] == "joint_3" and v.detail["bound"] == "upper"
+    assert v.detail["limit_deg"] == pytest.approx(160.0, abs=0.01)
+    assert 145.0 <= v.detail["value_deg"] < 145.5
+    assert v.iteration == i and v.time == pytest.approx(plant.time)
+    np.testing.assert_array_equal(v.T_world_flange, res.T_world_rig)
+    assert_frozen(plant, robot, res)
+
+
+def test_self_collision_forearm_meets_upper_arm(robot):
+    robot.set_joint_positions(np.radians([0, 0, 130, 0, -45, 0]))
+    plant = ArmPlant(robot, SafetyMonitor(robot, SafetyConfig()), mode="physics")
+    _, res = drive(plant, lambda: joint_twist(robot, 2, 1.0))
+    v = res.violation
+    assert v.kind == "self_collision"
+    assert {v.detail["link_a"], v.detail["link_b"]} == {"link_2", "link_4"}
+    assert v.detail["distance_m"] < 0.005 and v.detail["margin_m"] == 0.005
+    assert 145 < math.degrees(v.q[2]) < 152
+    assert_frozen(plant, robot, res)
+
+
+def test_self_collision_camera_against_arm(robot):
+    """The camera body swung into the upper arm by the wrist (J5), HPVS c1's failure on the real arm."""
+    robot.set_joint_positions(np.radians([0, 0, 120, 0, 40, 0]))
+    plant = ArmPlant(robot, SafetyMonitor(robot, SafetyConfig()), mode="kinematic")
+    i, res = drive(plant, lambda: joint_twist(robot, 4, 1.0))
+    v = res.violation
+    assert i > 10 and v.kind == "self_collision"
+    assert (v.detail["link_a"], v.detail["link_b"]) == ("link_2", "camera_body")
+    assert_frozen(plant, robot, res)
+
+
+def test_camera_body_meets_table(robot, box):
+    """Ready pose, the rig driven down (flange +z points down there) onto a table box."""
+    table = box((0.7, 0.0, 0.20), (0.4, 0.4, 0.05))          # top at z = 0.25
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    mon = SafetyMonitor(robot, SafetyConfig(), obstacles={"table": table})   # no height bound
+    plant = ArmPlant(robot, mon, mode="physics")
+    _, res = drive(plant, lambda: np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0]))
+    v = res.violation
+    assert v.kind == "collision"
+    assert v.detail == {"link": "camera_body", "object": "table", "distance_m": v.detail["distance_m"],
+                        "margin_m": 0.005}
+    assert 0.0 < v.detail["distance_m"] < 0.005                 # caught within one substep (~0.4 mm)
+    assert_frozen(plant, robot, res)
+
+
+def test_moving_occluder_is_seen(robot, box, client):
+    """A scripted occluder moved between frames (resetBasePositionAndOrientation) onto the camera."""
+    person = box((2.0, 2.0, 0.3), (0.05, 0.05, 0.05))
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    mon = SafetyMonitor(robot, SafetyConfig(), obstacles={"person": person})
+    plant = ArmPlant(robot, mon, mode="kinematic")
+    res = plant.step(np.zeros(6), 1.0 / 30.0, 0)
+    assert res.violation is None and math.isinf(res.margins["env_distance_m"])
+    lens = robot.lens_poses()["c1"][:3, 3]
+    p.resetBasePositionAndOrientation(person, [lens[0], lens[1] + 0.25, lens[2]], [0, 0, 0, 1], physicsClientId=client)
+    res = plant.step(np.zeros(6), 1.0 / 30.0, 1)
+    assert res.violation is None and 0.05 < res.margins["env_distance_m"] < 0.3     # seen, not yet touching
+    p.resetBasePositionAndOrientation(person, [lens[0], lens[1] + 0.05, lens[2]], [0, 0, 0, 1], physicsClientId=client)
+    res = plant.step(np.zeros(6), 1.0 / 30.0, 2)
+    v = res.violation
+    assert v.kind == "collision" and v.detail["object"] == "person" and v.iteration == 2
+
+
+def test_height_above_table(robot, box):
+    table = box((0.7, 0.0, 0.20), (0.4, 0.4, 0.05))
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    mon = SafetyMonitor(robot, SafetyConfig(), obstacles={"table": table}, floor_z=0.0, table_top_z=0.25,
+                        table_xy_box=((0.3, -0.4), (1.1, 0.4)))
+    plant = ArmPlant(robot, mon, mode="kinematic")
+    _, res = drive(plant, lambda: np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0]))
+    v = res.violation
+    assert v.kind == "workspace" and v.detail["bound"] == "table_height"
+    assert v.detail["point"] in ("lens_c1", "lens_c2") and v.detail["limit"] == 0.05
+    assert 0.0 < v.detail["by"] < 0.001
+    # off the table's xy box only the floor counts
+    mon2 = SafetyMonitor(robot, SafetyConfig(), floor_z=0.0, table_top_z=0.25, table_xy_box=((2.0, 2.0), (3.0, 3.0)))
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    viol, mg = mon2.check()
+    assert viol is None and math.isinf(mg["height_above_table_m"]) and 0.3 < mg["height_above_floor_m"] < 0.4
+
+
+def test_rig_leaves_cell_box(robot):
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    p0 = robot.flange_pose()[:3, 3]
+    cfg = SafetyConfig(cell_box_min=tuple(p0 - 0.3), cell_box_max=tuple(p0 + [0.02, 0.3, 0.3]))
+    plant = ArmPlant(robot, SafetyMonitor(robot, cfg), mode="physics")
+
+    def forward():                                   # +x world, in the flange frame
+        return np.concatenate([robot.flange_pose()[:3, :3].T @ [0.1, 0.0, 0.0], np.zeros(3)])
+
+    _, res = drive(plant, forward)
+    v = res.violation
+    assert v.kind == "workspace" and v.detail["bound"] == "cell_box_x_max"
+    assert v.detail["limit"] == pytest.approx(p0[0] + 0.02)
+    assert 0.0 < v.detail["by"] < 0.1 / 240 * 1.5             # caught within one substep
+    assert res.margins["cell_box_margin_m"] < 0 and res.margins["cell_box_bound"] == "x_max"
+    assert_frozen(plant, robot, res)
+
+
+def test_stretched_arm_is_near_singular(robot):
+    """The elbow straightened by pulling the flange away from the shoulder: manipulability bound."""
+    robot.set_joint_positions(np.radians([0, 60, 8, 0, 90, 0]))
+    plant = ArmPlant(robot, SafetyMonitor(robot, SafetyConfig()), mode="kinematic")
+
+    def outward():
+        T = robot.flange_pose()
+        d = T[:3, 3] - robot.link_pose("link_2")[:3, 3]
+        return np.concatenate([T[:3, :3].T @ (0.1 * d / np.linalg.norm(d)), np.zeros(3)])
+
+    _, res = drive(plant, outward)
+    v = res.violation
+    assert v.kind == "workspace" and v.detail["bound"] == "manipulability"
+    assert v.detail["value"] < 0.005 and v.detail["limit"] == 0.005
+    assert abs(math.degrees(v.q[2])) < 4.0                      # the elbow nearly straight
+    assert res.info["damping"] > 0.0                            # DLS damping active near the singularity
+    assert_frozen(plant, robot, res)
+
+
+def test_violation_record_is_json_ready(robot):
+    robot.set_joint_positions(np.zeros(6))
+    viol, mg = SafetyMonitor(robot, SafetyConfig()).check(iteration=7, time=0.25)
+    d = viol.to_dict()
+    assert set(d) == {"kind", "iteration", "time", "detail", "q", "T_world_flange"}
+    assert d["iteration"] == 7 and d["time"] == 0.25
+    assert np.asarray(d["T_world_flange"]).shape == (4, 4) and len(d["q"]) == 6
+    json.dumps(d)
+    assert "manipulability" in viol.message()
+    with pytest.raises(Exception):
+        viol.kind = "x"                                         # frozen
+    assert isinstance(Violation(**d), Violation)
+
+
+def test_safety_config_validation():
+    with pytest.raises(ValueError):
+        SafetyConfig(cell_box_min=(0, 0, 0))
+    with pytest.raises(ValueError):
+        SafetyConfig(cell_box_min=(0, 0, 0), cell_box_max=(1, -1, 1))
+    with pytest.raises(ValueError):
+        SafetyConfig(self_collision_margin_m=-0.1)
+
+
+def test_bench_control_frame_runs():
+    out = bench_control_frame(n=10)
+    for k in ("physics_ms", "kinematic_ms", "jacobian_ms", "dls_ms", "check_full_ms", "check_substep_ms"):
+        assert 0.0 < out[k] < 100.0
+    assert out["substeps"] == 8

@@ -48,7 +48,43 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
     return out
 
 
-SECTIONS = {"control": bench_control_law}
+def bench_render_section(n: int = 30) -> dict:
+    """DH pair rates of the renderer (one process and two workers), W = 200 / 300 / 400."""
+    from twin.world.renderer import bench_render
+
+    return bench_render(widths=(200, 300, 400), n=n)
+
+
+def bench_arm_frame(n: int = 200) -> dict:
+    """One camera frame of arm control: Jacobian, DLS solve, substeps, limit checks."""
+    from twin.safety import bench_control_frame
+
+    return bench_control_frame(n=n)
+
+
+def bench_replay(n: int = 300, width: int = 200, workers=(0, 2)) -> dict:
+    """Iterations per second of a replay (real experiment 1, DHPVS, with recording) and the
+    per-stage split, in one process and with two render workers."""
+    import tempfile
+
+    from twin.apps.run import execute
+    from twin.runfile import load_run, runs_dir
+
+    out = {}
+    spec = load_run(runs_dir() / "real" / "exp1.yaml")
+    loop = dict(spec.loop, max_iterations=int(n), stall_window=int(n))  # no early stop: a fixed count
+    spec = spec.with_overrides(width=width, loop=loop)
+    for w in workers:
+        with tempfile.TemporaryDirectory() as d:
+            s = execute(spec, "dhpvs", d, record=True, progress=False, render_workers=w)
+        out[f"workers_{w}"] = {"iterations": s["iterations"], "wall_time_s": round(s["wall_time_s"], 2),
+                               "iterations_per_s": round(s["iterations_per_s"], 1),
+                               "stage_ms": {k: round(v, 2) for k, v in s["timings_ms"].items()}}
+    return out
+
+
+SECTIONS = {"control": bench_control_law, "render": bench_render_section, "arm": bench_arm_frame,
+            "replay": bench_replay}
 
 
 def run_bench(sections, out_path: Path, quick: bool = False) -> dict:
@@ -60,7 +96,7 @@ def run_bench(sections, out_path: Path, quick: bool = False) -> dict:
     }
     for name in sections:
         fn = SECTIONS[name]
-        results[name] = fn(n=5) if quick else fn()
+        results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5)) if quick else fn()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(results, indent=2))
     return results

@@ -47,24 +47,26 @@ def _analytic_world(spec: RunSpec, rig):
                 robot_view=None, close=lambda: None, q_desired=None, q_start=None)
 
 
-def build(spec: RunSpec, rig):
+def build(spec: RunSpec, rig, render_workers: int = 0):
     """World, plant and acquisition for a run spec."""
     if spec.scene == "analytic":
         return _analytic_world(spec, rig)
     from twin.world.cell import build_cell_run
 
-    return build_cell_run(spec, rig)
+    return build_cell_run(spec, rig, workers=render_workers)
 
 
 def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: StopFlag | None = None,
-            progress: bool | None = None) -> dict:
-    """Run ``method`` of ``spec``; returns the summary dict (also written to out_dir/summary.json)."""
+            progress: bool | None = None, render_workers: int = 0) -> dict:
+    """Run ``method`` of ``spec``; returns the summary dict (also written to out_dir/summary.json).
+
+    ``render_workers=2`` renders the two lenses in two worker processes (same images)."""
     out_dir = Path(out_dir)
     rig = load_rig(spec.calib, width=spec.width)
     feature_cfg = FeatureConfig(**spec.feature)
     control_cfg = ControlConfig(**spec.control)
     loop_cfg = LoopConfig(**spec.loop)
-    w = build(spec, rig)
+    w = build(spec, rig, render_workers)
     try:
         feature = DHFeature(rig.cameras, rig.T_flange_camera, feature_cfg, method)
         servo = PhotometricServo(feature, w["desired_images"], control_cfg)

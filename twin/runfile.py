@@ -108,6 +108,7 @@ class RunSpec:
     render: dict = field(default_factory=dict)  # -> RenderSettings overrides
     safety: dict = field(default_factory=dict)  # -> SafetyConfig overrides
     events: tuple = ()
+    sensor: dict = field(default_factory=dict)  # -> twin.realism.SensorConfig.from_dict (default ideal)
     seed: int = 0
     paper: dict = field(default_factory=dict)  # method -> {outcome, final_error, note}
     source: str = ""
@@ -158,7 +159,7 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
 
     _keys(path, "", doc, ("experiment", "displacement"),
           ("title", "scene", "plant", "methods", "camera", "feature", "control", "loop", "render", "safety",
-           "events", "seed", "paper"))
+           "events", "sensor", "seed", "paper"))
     exp = doc["experiment"]
     if not isinstance(exp, str) or not exp or "/" in exp:
         raise _err(path, "experiment", f"expected a non-empty name without '/', got {exp!r}")
@@ -224,6 +225,14 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
             _vec(path, f"paper.{m}.final_error.t_mm", p["final_error"]["t_mm"], 3)
             _vec(path, f"paper.{m}.final_error.r_deg", p["final_error"]["r_deg"], 3)
 
+    sensor = doc.get("sensor", {}) or {}
+    try:
+        from twin.realism import SensorConfig
+
+        SensorConfig.from_dict(sensor)
+    except ValueError as exc:
+        raise _err(path, "sensor", str(exc)) from None
+
     render = doc.get("render", {}) or {}
     _keys(path, "render", render, (), ("light_direction", "light_color", "ambient", "diffuse", "specular", "shadow",
                                        "near_m", "far_m", "render_fov_deg", "face_scale"))
@@ -247,6 +256,7 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         render=dict(render),
         safety=dict(safety),
         events=tuple(events),
+        sensor=dict(sensor),
         seed=_num(path, "seed", doc.get("seed", 0), integer=True, nonneg=True),
         paper=paper,
         source=str(path),

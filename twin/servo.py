@@ -281,7 +281,7 @@ def run_loop(
                 break
             if viol_d is not None:
                 outcome, violation = "violation", viol_d
-                reason = f"{viol_d.get('kind')}: {viol_d.get('detail')}"
+                reason = viol.message() if hasattr(viol, "message") else f"{viol_d.get('kind')}: {viol_d.get('detail')}"
                 it += 1
                 break
             if stall.update(cost):

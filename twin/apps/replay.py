@@ -90,14 +90,15 @@ def _run_all(specs_methods, out, record):
     return summaries
 
 
-def replay_main(which, method, width, max_iter, out, record=True):
+def replay_main(which, method, width, max_iter, out, record=True, preset=None):
     specs = [load_run(p) for p in resolve_runs(which)]
     todo = []
     for spec in specs:
         loop = dict(spec.loop)
         if max_iter is not None:
             loop["max_iterations"] = max_iter
-        spec = spec.with_overrides(width=width, loop=loop)
+        sensor = dict(spec.sensor, preset=preset) if preset else None
+        spec = spec.with_overrides(width=width, loop=loop, sensor=sensor)
         methods = spec.methods if method == "all" else (method,)
         todo += [(spec, m) for m in methods]
     summaries = _run_all(todo, out, record)

@@ -68,8 +68,18 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     loop_cfg = LoopConfig(**spec.loop)
     w = build(spec, rig, render_workers)
     try:
+        from twin.realism import SensorConfig, SensorModel
+
+        sensor_cfg = SensorConfig.from_dict({"seed": spec.seed, **spec.sensor})
+        sensor = SensorModel(sensor_cfg, rig.cameras, frame_period_s=loop_cfg.frame_period_s)
+        desired_images = sensor.desired(w["desired_images"])
+        raw_acquire = w["acquire"]
+
+        def acquire(iteration, time_s):
+            return sensor.apply(raw_acquire(iteration, time_s), time_s=time_s)
+
         feature = DHFeature(rig.cameras, rig.T_flange_camera, feature_cfg, method)
-        servo = PhotometricServo(feature, w["desired_images"], control_cfg)
+        servo = PhotometricServo(feature, desired_images, control_cfg)
         config = {
             "run_file": spec.source,
             "experiment": spec.experiment,
@@ -83,6 +93,7 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
             "displacement": asdict(spec.displacement),
             "world": w["describe"],
             "events": [asdict(e) for e in spec.events],
+            "sensor": sensor.describe(),
             "seed": spec.seed,
             "n_pixels": feature.n_pixels,
         }
@@ -95,8 +106,8 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
             sinks.append(RerunSink(out_dir / "recording.rrd", name=f"{spec.experiment}-{method}", robot=w["robot_view"]))
         sinks.append(ProgressSink(f"{spec.experiment} {method}", loop_cfg.max_iterations, force=progress))
         info = RunInfo(T_world_desired=w["T_world_desired"], T_world_start=w["T_world_start"],
-                       desired_images=w["desired_images"], config=config, q_desired=w["q_desired"], q_start=w["q_start"])
-        run_loop(w["acquire"], w["plant"], servo, w["T_world_desired"], loop_cfg, sinks=sinks, info=info, stop=stop)
+                       desired_images=desired_images, config=config, q_desired=w["q_desired"], q_start=w["q_start"])
+        run_loop(acquire, w["plant"], servo, w["T_world_desired"], loop_cfg, sinks=sinks, info=info, stop=stop)
         return sinks[0].summary
     finally:
         w["close"]()

@@ -7,7 +7,9 @@ Entities:
     velocity/{vx,vy,vz,wx,wy,wz}                   twist sent to the plant (rig frame)
     pose_error/{tx,ty,tz}_mm, pose_error/{rx,ry,rz}_deg
     conditioning/cond                              cond(L_Theta)
-    safety/<margin>                                limit margins reported by the plant
+    safety/<margin>                                limit margins reported by the plant (SI: m, rad, m^3);
+                                                   names of the closest pair / joint / bound as TextLog
+    joints/<joint>_deg                             joint positions (arm runs)
     world/rig, world/desired, world/start          frames; world/trajectory, world/straight_line
     world/robot                                    the URDF (viewer's loader) + per-joint transforms
     events                                         violations and the outcome (TextLog)
@@ -59,6 +61,7 @@ class RerunSink(Sink):
         self.points = []
         self.desired = None
         self._joints = None
+        self._last_names = {}
         self._closed = False
 
     # --- helpers -----------------------------------------------------------------------
@@ -121,6 +124,14 @@ class RerunSink(Sink):
         for k, val in r.margins.items():
             if isinstance(val, (int, float)) and np.isfinite(val):
                 rec.log(f"safety/{k}", rr.Scalars(float(val)))
+            elif isinstance(val, (str, list, tuple)) and val:  # which pair / joint / bound is closest
+                name = "|".join(map(str, val)) if isinstance(val, (list, tuple)) else val
+                if self._last_names.get(k) != name:
+                    rec.log(f"safety/{k}", rr.TextLog(f"{k}: {name}"))
+                    self._last_names[k] = name
+        if self.robot is not None and r.q is not None:
+            for n, qi in zip(self.robot["joint_names"], r.q):
+                rec.log(f"joints/{n}_deg", rr.Scalars(float(np.degrees(qi))))
         self._frame("world/rig", r.T_world_rig)
         self.points.append(np.asarray(r.T_world_rig)[:3, 3].copy())
         if len(self.points) % self.every == 1 or self.every == 1:
@@ -130,8 +141,14 @@ class RerunSink(Sink):
                 rec.log("world/robot/joint_transforms", joint.compute_transform(float(qi), clamp=False))
         if r.violation is not None:
             v = r.violation
-            rec.log("events", rr.TextLog(f"violation {v.get('kind')}: {v.get('detail')}", level="ERROR"))
-            p = v.get("point_world") or np.asarray(r.T_world_rig)[:3, 3]
+            try:
+                from twin.safety import Violation
+
+                text = Violation(**v).message()
+            except Exception:  # noqa: BLE001 - fall back to the raw record
+                text = f"{v.get('kind')}: {v.get('detail')}"
+            rec.log("events", rr.TextLog(f"violation {text}", level="ERROR"))
+            p = np.asarray(r.T_world_rig)[:3, 3]
             rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[str(v.get("kind"))]))
 
     def on_end(self, result):

@@ -119,6 +119,10 @@ class SummarySink(Sink):
             vals = [r.margins.get(k) for r in rows]
             if all(isinstance(v, (int, float, type(None))) for v in vals):
                 arr[f"margin/{k}"] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+            else:  # names: the closest pair ("a|b"), joint, link, object, bound
+                arr[f"margin/{k}"] = np.array(
+                    ["|".join(map(str, v)) if isinstance(v, (list, tuple)) else ("" if v is None else str(v)) for v in vals],
+                    dtype=str)
         return arr
 
     def on_end(self, result):

@@ -29,17 +29,17 @@
   <link name="base_link">
     <visual>
       <origin xyz="0 0 0.04225" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.091" length="0.0845"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.091 0.091 0.0845"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 0.0895" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0905" length="0.01"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0905 0.0905 0.01"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <visual>
       <origin xyz="0 0 0.003" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.092" length="0.006"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.092 0.092 0.006"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <!-- mesh 0_0 AABB: r 0.091, z 0..0.0945 -->
@@ -65,7 +65,7 @@
   <link name="link_1">
     <visual>
       <origin xyz="0 0 -0.044" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0587" length="0.034"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.034"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <visual>
@@ -75,17 +75,17 @@
     </visual>
     <visual>
       <origin xyz="0 0.00165 0" rpy="-1.57079632679 0 0"/>
-      <geometry><cylinder radius="0.0611" length="0.1247"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1247"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.07225 0" rpy="-1.57079632679 0 0"/>
-      <geometry><cylinder radius="0.0587" length="0.0165"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.0165"/></geometry>
       <material name="doosan_blue"/>
     </visual>
     <visual>
       <origin xyz="0 -0.0087 0.0894" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.05" length="0.04"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.05 0.05 0.04"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <!-- link1 AABB x +-0.0611, y -0.0607..0.0805, z -0.061..0.1094: enclosing cylinder about z, r = larger half-extent 0.0706 -->
@@ -111,22 +111,22 @@
   <link name="link_2">
     <visual>
       <origin xyz="0.0017 0 0.1727" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0611" length="0.1564"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1564"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0.0017 0 0.0875" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0615" length="0.014"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0615 0.0615 0.014"/></geometry>
       <material name="doosan_blue"/>
     </visual>
     <visual>
       <origin xyz="0.2045 0 0.1415" rpy="0 1.57079632679 0"/>
-      <geometry><cylinder radius="0.0588" length="0.281"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0588 0.0588 0.281"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0.4074 0 0.1657" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0611" length="0.1704"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1704"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <!-- Doosan capsule (C1 BV/MF_A0509.xml) shoulder housing: A (0.0195,0,0.025) B (0.0195,0,0.155) r 0.100 -->
@@ -157,17 +157,17 @@
   <link name="link_3">
     <visual>
       <origin xyz="0 0 0.00705" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0578" length="0.1139"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0578 0.0578 0.1139"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.0406 0.00705" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0578" length="0.1139"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0578 0.0578 0.1139"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 0.07225" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0587" length="0.0165"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.0165"/></geometry>
       <material name="doosan_blue"/>
     </visual>
     <!-- Doosan capsule elbow: A (0,0.0095,0.015) B (0,0.0095,0.170) r 0.090 -->
@@ -193,22 +193,22 @@
   <link name="link_4">
     <visual>
       <origin xyz="0 0 -0.2788" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0452" length="0.06"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0452 0.0452 0.06"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.061 -0.1519" rpy="-2.10652732396 0 0"/>
-      <geometry><cylinder radius="0.0452" length="0.246159379265"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0452 0.0452 0.246159379265"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.134 0" rpy="-1.57079632679 0 0"/>
-      <geometry><cylinder radius="0.0504" length="0.14"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.14"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.2115 0" rpy="-1.57079632679 0 0"/>
-      <geometry><cylinder radius="0.0506" length="0.015"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0506 0.0506 0.015"/></geometry>
       <material name="doosan_blue"/>
     </visual>
     <!-- Doosan capsule forearm (diagonal): A (0,0,-0.2815) B (0,0.170,0.0085) r 0.060 -->
@@ -234,22 +234,22 @@
   <link name="link_5">
     <visual>
       <origin xyz="0 0 0.0004" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0504" length="0.1012"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.1012"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 0.0575" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0451" length="0.013"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0451 0.0451 0.013"/></geometry>
       <material name="doosan_blue"/>
     </visual>
     <visual>
       <origin xyz="0 -0.029 0" rpy="-1.57079632679 0 0"/>
-      <geometry><cylinder radius="0.045" length="0.058"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.045 0.045 0.058"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0.0475 0.0004" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0504" length="0.1012"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.1012"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <!-- Doosan capsule wrist (also covers link6): A (0,0.0465,0) B (0,-0.0785,0) r 0.055 -->
@@ -275,12 +275,12 @@
   <link name="link_6">
     <visual>
       <origin xyz="0 0 -0.038" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0434" length="0.056"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0434 0.0434 0.056"/></geometry>
       <material name="doosan_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 -0.005" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0436" length="0.01"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0436 0.0436 0.01"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <!-- mesh 6_0: r 0.0434, z -0.066..0 -->
@@ -360,12 +360,12 @@
   <link name="lens_c1">
     <visual>
       <origin xyz="0 0 -0.00251772996226" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.009" length="0.00303545992452"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.009 0.009 0.00303545992452"/></geometry>
       <material name="lens_glass"/>
     </visual>
     <visual>
       <origin xyz="0 0 -0.00328545992452" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0115" length="0.0015"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0115 0.0115 0.0015"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <inertial>
@@ -383,12 +383,12 @@
   <link name="lens_c2">
     <visual>
       <origin xyz="0 0 -0.00251413489531" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.009" length="0.00302826979062"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.009 0.009 0.00302826979062"/></geometry>
       <material name="lens_glass"/>
     </visual>
     <visual>
       <origin xyz="0 0 -0.00327826979062" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0115" length="0.0015"/></geometry>
+      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0115 0.0115 0.0015"/></geometry>
       <material name="doosan_grey"/>
     </visual>
     <inertial>

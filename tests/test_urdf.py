@@ -1,6 +1,7 @@
 """The A0509 + ONE X2 URDF against the facts file and the calibration, and the robot wrapper's kinematics."""
 
 import math
+import shutil
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -200,6 +201,7 @@ def test_fk_matches_controller_dh(client, robot, tmp_path):
     exact = re.sub(r'rpy="([^"]*)"', lambda m: 'rpy="' + m.group(1).replace("1.571", repr(math.pi / 2)) + '"', text)
     path = tmp_path / "a0509_exact.urdf"
     path.write_text(exact)
+    shutil.copytree(URDF.parent / "meshes", tmp_path / "meshes")
     r_exact = A0509.load(client, urdf_path=path)
     try:
         for q in qs:
@@ -300,6 +302,7 @@ def test_urdf_path_resolution(client, tmp_path, monkeypatch):
     (tmp_path / "a0509").mkdir()
     for name in ("a0509.urdf", "configurations.yaml"):
         (tmp_path / "a0509" / name).write_text((URDF.parent / name).read_text())
+    shutil.copytree(URDF.parent / "meshes", tmp_path / "a0509" / "meshes")
     monkeypatch.setenv("TWIN_ROBOTS_DIR", str(tmp_path))
     assert robots_dir() == tmp_path
     r = A0509.load(client)

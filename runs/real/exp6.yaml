@@ -7,12 +7,15 @@ scene: {name: hall, seed: 0}
 plant:
   kind: arm            # the Doosan A0509 in PyBullet
   mode: physics        # velocity motors at 240 Hz, the arm lags as a real one does
-  # desired_joints_deg: q* (deg); default: robots/a0509/configurations.yaml 'ready'
+  # q* (deg): chosen by twin.apps.plan_desired (seed 0, 300 samples) so that the desired and start
+  # poses and the straight path between them are inside every limit; the paper does not give it.
+  desired_joints_deg: [-72.9, 49.5, 47.6, 0.0, 82.9, 214.3]
 displacement: {t_m: [0.137, 0.208, -0.215], thetau_deg: [50.8, 38.7, -7.9]}
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml
 feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
 control: {law: gn, gain: 15.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
+sensor: {preset: realistic}   # issue 8: the real cell's camera; `twin replay --preset ideal` for an ideal one
 loop: {max_iterations: 600, frame_period_s: 0.0333333333}   # the ONE X2's 30 Hz
 events:   # ceiling lights switched off and on twice (paper: around iterations 120 and 260)
   - {iteration: 110, lights: 'off'}

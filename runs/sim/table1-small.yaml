@@ -9,7 +9,7 @@ n_poses: 3
 seed: 2023
 
 poses:
-  height_m: [1.0, 1.7]
+  height_m: [1.1, 1.5]
   clearance_m: 0.5
   start_clearance_m: 0.3
   path_clearance_m: 0.25

@@ -15,9 +15,9 @@ n_poses: 17
 seed: 2023                  # the campaign's one generator: same file + seed -> same runs -> same table
 
 poses:
-  height_m: [1.0, 1.7]      # rig-origin height range (world z), within the scene's free boxes
+  height_m: [1.1, 1.5]      # rig-origin height (world z; house free boxes: 1.1-1.9, shell 0-2.6): room for d3 up and down
   clearance_m: 0.5          # desired pose: rig origin >= 0.5 m from every obstacle (lens centres are ~0.17 m from it)
-  start_clearance_m: 0.3    # start pose: inside a free box and >= 0.3 m from every obstacle, else redrawn
+  start_clearance_m: 0.3    # start pose: inside the scene (cell box) and >= 0.3 m from every obstacle, else redrawn
   path_clearance_m: 0.25    # and the straight line start -> desired keeps >= 0.25 m (no wall in between); null = off
   min_separation_m: 0.8     # desired poses >= 0.8 m apart ("distributed throughout the scene")
   yaw_deg: [-180, 180]      # uniform yaw about world z (the lenses look horizontally at yaw = roll = pitch = 0)
@@ -41,6 +41,7 @@ run:                        # passed into every run (same fields as a run file's
   # stall rule: best |e|^2 improved < 1 % over 30 iterations -> converged / local minimum (by the CS
   # criterion); 300 iterations cap the runs that neither converge nor stall.
   loop: {max_iterations: 300, frame_period_s: 0.0333333333, stall_window: 30, stall_rel: 0.01}
+  # sensor: default ideal (no noise, exposure or vignetting), as the paper's Unity simulator
 
 paper:                      # Table I as printed: CS (%), TL, TA, CN. TL reads as m (the caption's "cm"
   # cannot be: d1 displacements alone reach 0.57 m); TA as printed, unit unclear (see twin/apps/table.py).

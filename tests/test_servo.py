@@ -69,14 +69,32 @@ def test_deterministic(tmp_path):
 def test_max_iterations_and_local_minimum_outcomes(tmp_path):
     s = execute(spec(loop={"max_iterations": 5}), "dhpvs", tmp_path / "m", record=False, progress=False)
     assert s["outcome"] == "max_iterations" and s["iterations"] == 5 and not s["converged"]
-    # a tiny gain makes the error improve by < 50% over 10 iterations: stalled far from the goal
-    s = execute(spec(control={"gain": 0.3}, loop={"max_iterations": 100, "stall_window": 10, "stall_rel": 0.5}),
+    # the rig moving slowly but steadily is not a stall: it runs out of iterations instead
+    s = execute(spec(control={"gain": 0.3}, loop={"max_iterations": 40, "stall_window": 10, "stall_rel": 0.5}),
                 "dhpvs", tmp_path / "l", record=False, progress=False)
-    assert s["outcome"] == "local_minimum" and not s["converged"]
+    assert s["outcome"] == "max_iterations"
 
 
-def _servo(rig, images):
-    return PhotometricServo(DHFeature(rig.cameras, rig.T_flange_camera, FeatureConfig(), "dhpvs"), images, ControlConfig())
+def test_local_minimum_when_the_goal_image_cannot_be_matched():
+    """Desired images from another room: the law settles somewhere, far from the goal pose."""
+    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.geometry import make_pose, pose_from_tu
+
+    rig = load_rig(width=64)
+    world, other = AnalyticBoxWorld(seed=1), AnalyticBoxWorld(seed=2)
+    Td = make_pose(t=[0.3, 0.2, 1.3])
+    plant = FreeFlyingPlant(Td @ pose_from_tu([0.1, 0, 0], [0, 0, 0]))
+    desired = [a.image for a in other.render(rig.cameras, lens_poses(Td, rig.T_flange_camera))]
+    res = run_loop(lambda i, t: world.render(rig.cameras, lens_poses(plant.rig_pose(), rig.T_flange_camera)), plant,
+                   _servo(rig, desired), Td, LoopConfig(frame_period_s=1 / 30, max_iterations=400,
+                                                        stall_window=20, stall_motion_m=0.001, stall_motion_deg=0.1))
+    assert res.outcome == "local_minimum", res.reason
+    assert not res.converged and "stalled" in res.reason
+
+
+def _servo(rig, images, gain=15.0):
+    return PhotometricServo(DHFeature(rig.cameras, rig.T_flange_camera, FeatureConfig(), "dhpvs"), images,
+                            ControlConfig(gain=gain))
 
 
 def test_degenerate_never_moves_the_plant():

@@ -41,7 +41,10 @@ class LoopConfig:
         frame_period_s: camera frame period; the plant integrates each twist over it (1/30 s, the
             ONE X2's video rate).
         stall_window: iterations over which the best image error must improve ...
-        stall_rel: ... by at least this fraction, else the run has stalled.
+        stall_rel: ... by at least this fraction, and over which the rig must move by at least
+        stall_motion_m / stall_motion_deg (net, first to last pose of the window); a run has
+            stalled only when both fail -- slow but steady progress under image noise or moving
+            occluders is not a stall.
         min_iterations: never stall before this many iterations.
         max_linear_mps, max_angular_dps: optional uniform twist saturation (None = off, as the
             paper's code).
@@ -51,6 +54,8 @@ class LoopConfig:
     frame_period_s: float = 1.0 / 30.0
     stall_window: int = 30
     stall_rel: float = 0.01
+    stall_motion_m: float = 0.002
+    stall_motion_deg: float = 0.2
     min_iterations: int = 10
     max_linear_mps: float | None = None
     max_angular_dps: float | None = None
@@ -69,6 +74,10 @@ class LoopConfig:
                 bad(name, "a positive number")
         if not (isinstance(self.stall_rel, (int, float)) and 0 <= self.stall_rel < 1):
             bad("stall_rel", "a number in [0, 1)")
+        for name in ("stall_motion_m", "stall_motion_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                bad(name, "a non-negative number")
         for name in ("max_linear_mps", "max_angular_dps"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
@@ -177,21 +186,34 @@ def saturate(v: np.ndarray, max_linear: float | None, max_angular_rad: float | N
 
 
 class _Stall:
-    """Best-cost stall detector over a sliding window."""
+    """Stall detector over a sliding window: the best cost has not improved by ``rel`` and the rig
+    has not moved by ``motion_m`` / ``motion_deg`` (net) over ``window`` iterations."""
 
-    def __init__(self, window: int, rel: float, min_iterations: int):
+    def __init__(self, window: int, rel: float, min_iterations: int, motion_m: float = 0.0, motion_deg: float = 0.0):
         self.window, self.rel, self.min_it = window, rel, min_iterations
+        self.motion_m, self.motion_rad = motion_m, np.radians(motion_deg)
         self.best = []  # running best cost after each iteration
+        self.poses = []
 
-    def update(self, cost: float) -> bool:
+    def update(self, cost: float, T_world_rig=None) -> bool:
         b = min(cost, self.best[-1]) if self.best else cost
         self.best.append(b)
+        if T_world_rig is not None:
+            self.poses.append(np.asarray(T_world_rig, float))
         n = len(self.best)
         if b == 0.0:
             return True
         if n <= max(self.window, self.min_it):
             return False
-        return b > (1.0 - self.rel) * self.best[-1 - self.window]
+        if not b > (1.0 - self.rel) * self.best[-1 - self.window]:
+            return False
+        if len(self.poses) > self.window:
+            A, B = self.poses[-1 - self.window], self.poses[-1]
+            dt = np.linalg.norm(B[:3, 3] - A[:3, 3])
+            c = np.clip((np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+            if dt >= self.motion_m or np.arccos(c) >= self.motion_rad:
+                return False
+        return True
 
 
 def run_loop(
@@ -224,7 +246,8 @@ def run_loop(
     for s in sinks:
         if info is not None:
             s.on_start(info)
-    stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations)
+    stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations,
+                   config.stall_motion_m, config.stall_motion_deg)
     totals = {"acquire": 0.0, "control": 0.0, "plant": 0.0, "sinks": 0.0}
     t0 = time.perf_counter()
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
@@ -284,10 +307,12 @@ def run_loop(
                 reason = viol.message() if hasattr(viol, "message") else f"{viol_d.get('kind')}: {viol_d.get('detail')}"
                 it += 1
                 break
-            if stall.update(cost):
+            if stall.update(cost, plant.rig_pose()):
                 ok = cs_criterion(error_dict(np.asarray(plant.rig_pose()), T_world_desired))
                 outcome = "converged" if ok else "local_minimum"
-                reason = f"image error improved < {100 * config.stall_rel:g}% over {config.stall_window} iterations"
+                reason = (f"stalled: image error improved < {100 * config.stall_rel:g}% and the rig moved < "
+                          f"{1e3 * config.stall_motion_m:g} mm / {config.stall_motion_deg:g} deg over "
+                          f"{config.stall_window} iterations")
                 it += 1
                 break
         else:

@@ -160,3 +160,10 @@ def test_cli_bad_input_exits_nonzero_with_one_line(tmp_path):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert len(lines) == 1 and "displacement.t_m" in lines[0] and str(bad) in lines[0]
+
+
+def test_skipping_the_unused_lens_does_not_change_hpvs(tmp_path):
+    a = execute(spec(), "hpvs-c2", tmp_path / "rec", record=True, progress=False)
+    b = execute(spec(), "hpvs-c2", tmp_path / "norec", record=False, progress=False)
+    ta, tb = np.load(tmp_path / "rec" / "trace.npz"), np.load(tmp_path / "norec" / "trace.npz")
+    assert a["iterations"] == b["iterations"] and np.array_equal(ta["T_world_rig"], tb["T_world_rig"])

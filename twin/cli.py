@@ -16,6 +16,9 @@ import click  # noqa: E402
 #: verb -> "module:attribute" of a click command, imported only when used.
 LAZY = {
     "snapshot": "twin.apps.snapshot:snapshot",
+    "campaign": "twin.apps.campaign:campaign",
+    "table": "twin.apps.table:table",
+    "analyze": "twin.apps.analyze:analyze_command",
 }
 
 
@@ -64,12 +67,14 @@ def cli():
 @click.option("--max-iter", type=int, default=None, help="iteration budget (default: the run file's)")
 @click.option("--out", default="out/replay", show_default=True, type=click.Path(file_okay=False))
 @click.option("--no-record", is_flag=True, help="skip the Rerun recording")
-def replay(which, method, width, max_iter, out, no_record):
+@click.option("--preset", type=click.Choice(["ideal", "realistic"]), default=None,
+              help="sensor realism preset (default: the run file's; the real experiments use 'realistic')")
+def replay(which, method, width, max_iter, out, no_record, preset):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
     try:
-        replay_main(which, method, width, max_iter, out, record=not no_record)
+        replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset)
     except input_errors() as exc:
         fail(str(exc))
 

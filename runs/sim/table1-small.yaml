@@ -28,7 +28,7 @@ methods: [dhpvs, hpvs-c1, hpvs-c2]
 run:
   camera: {width: 96}
   feature: {blur_sigma_px: 1.0, rho_m: 1.0}
-  control: {law: gn, gain: 15.0, L_at: current}   # lambda * dt = 0.5 per iteration (see table1.yaml)
+  control: {law: gn, gain: 30.0, L_at: current}   # lambda * dt = 1 per iteration (see table1.yaml)
   loop: {max_iterations: 150, frame_period_s: 0.0333333333, stall_window: 30, stall_rel: 0.01}
 
 paper:                      # Table I as printed (see table1.yaml)

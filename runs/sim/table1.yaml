@@ -34,10 +34,11 @@ methods: [dhpvs, hpvs-c1, hpvs-c2]
 run:                        # passed into every run (same fields as a run file's sections)
   camera: {width: 200}      # px per lens (the issue's benchmark width)
   feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
-  # GN, v = -lambda L+ e in 1/s, integrated over one frame period: lambda * dt = 15 / 30 = 0.5 per
-  # iteration, i.e. half a Gauss-Newton step per acquisition (the feasibility study's GN 0.5; the
-  # paper's simulator most likely applied one GN step per iteration).
-  control: {law: gn, gain: 15.0, L_at: current}
+  # GN, v = -lambda L+ e in 1/s, integrated over one frame period: lambda * dt = 30 / 30 = 1 per
+  # iteration, i.e. one full Gauss-Newton step per acquisition, as the paper's simulator most likely
+  # applied it. Measured on the house's first pose (W = 96): the same outcomes as lambda * dt = 0.5
+  # (gain 15) in about half the iterations (d2: ~105 vs ~200), as the feasibility study found.
+  control: {law: gn, gain: 30.0, L_at: current}
   # stall rule: best |e|^2 improved < 1 % over 30 iterations -> converged / local minimum (by the CS
   # criterion); 300 iterations cap the runs that neither converge nor stall.
   loop: {max_iterations: 300, frame_period_s: 0.0333333333, stall_window: 30, stall_rel: 0.01}

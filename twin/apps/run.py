@@ -24,7 +24,7 @@ class StartError(RuntimeError):
     """The run cannot start (unreachable or colliding start, bad scene...): a one-line reason."""
 
 
-def _analytic_world(spec: RunSpec, rig):
+def _analytic_world(spec: RunSpec, rig, lenses=(0, 1)):
     """The numpy box room and a free-flying plant (no PyBullet)."""
     from twin.analytic import AnalyticBoxWorld, lens_poses
     from twin.plants import FreeFlyingPlant
@@ -36,24 +36,35 @@ def _analytic_world(spec: RunSpec, rig):
     for name, T in (("desired", T_world_desired), ("start", T_world_start)):
         if not world.contains(T[:3, 3], 0.2):
             raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the analytic room with 0.2 m clearance")
-    plant = FreeFlyingPlant(T_world_start)
+    # the room's walls are the workspace: leaving it (less 5 cm) is a violation, not a crash
+    plant = FreeFlyingPlant(T_world_start, cell_box_min=world.lo + 0.05, cell_box_max=world.hi - 0.05)
     desired = [a.image for a in world.render(rig.cameras, lens_poses(T_world_desired, rig.T_flange_camera))]
 
     def acquire(iteration, time_s):
-        return world.render(rig.cameras, lens_poses(plant.rig_pose(), rig.T_flange_camera))
+        poses = lens_poses(plant.rig_pose(), rig.T_flange_camera)
+        return [world.render_lens(c, T) if i in lenses else _blank(c) for i, (c, T) in enumerate(zip(rig.cameras, poses))]
 
     return dict(plant=plant, acquire=acquire, desired_images=desired, T_world_desired=T_world_desired,
                 T_world_start=T_world_start, describe={"scene": "analytic", "seed": spec.scene_seed},
                 robot_view=None, close=lambda: None, q_desired=None, q_start=None)
 
 
-def build(spec: RunSpec, rig, render_workers: int = 0):
-    """World, plant and acquisition for a run spec."""
+def _blank(camera):
+    """A lens that is not acquired (HPVS without recording): zeros, no valid pixel."""
+    from twin.analytic import LensImage
+
+    z = np.zeros((camera.height, camera.width), np.float32)
+    return LensImage(z, np.zeros(z.shape, bool), None)
+
+
+def build(spec: RunSpec, rig, render_workers: int = 0, lenses=(0, 1)):
+    """World, plant and acquisition for a run spec; only ``lenses`` are rendered during the run
+    (the desired acquisition always has both)."""
     if spec.scene == "analytic":
-        return _analytic_world(spec, rig)
+        return _analytic_world(spec, rig, lenses)
     from twin.world.cell import build_cell_run
 
-    return build_cell_run(spec, rig, workers=render_workers)
+    return build_cell_run(spec, rig, workers=render_workers, lenses=lenses)
 
 
 def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: StopFlag | None = None,
@@ -66,11 +77,15 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     feature_cfg = FeatureConfig(**spec.feature)
     control_cfg = ControlConfig(**spec.control)
     loop_cfg = LoopConfig(**spec.loop)
-    w = build(spec, rig, render_workers)
-    try:
-        from twin.realism import SensorConfig, SensorModel
+    from twin.photometric import lenses_of
+    from twin.realism import SensorConfig, SensorModel
 
-        sensor_cfg = SensorConfig.from_dict({"seed": spec.seed, **spec.sensor})
+    sensor_cfg = SensorConfig.from_dict({"seed": spec.seed, **spec.sensor})
+    # Without a recording nobody looks at the lens HPVS does not use: skip rendering it (1/3 less
+    # time). Not with auto-exposure, which meters both lenses (the trajectory must not change).
+    skip = not record and not sensor_cfg.auto_exposure
+    w = build(spec, rig, render_workers, lenses=lenses_of(method) if skip else (0, 1))
+    try:
         sensor = SensorModel(sensor_cfg, rig.cameras, frame_period_s=loop_cfg.frame_period_s)
         desired_images = sensor.desired(w["desired_images"])
         raw_acquire = w["acquire"]

@@ -32,9 +32,10 @@ def _connect() -> int:
     return cid
 
 
-def build_cell_run(spec, rig, workers: int = 0):
+def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
     """Build the world of ``spec`` (see module doc). ``workers=2`` renders the lenses in two
-    worker processes (ParallelDHRenderer); 0 renders in this process."""
+    worker processes (ParallelDHRenderer); 0 renders in this process. During the run only
+    ``lenses`` are rendered (the others come back blank); the desired acquisition has both."""
     from twin.apps.run import StartError
     from twin.plants import ArmPlant, FreeFlyingPlant, StartPoseError, solve_start_configuration
     from twin.safety import SafetyConfig, SafetyMonitor
@@ -114,6 +115,13 @@ def build_cell_run(spec, rig, workers: int = 0):
         # desired acquisition at q* / the desired pose, lights on, occluders elsewhere
         scene.set_time(DESIRED_TIME_S)
         desired = [a.image for a in render_at(T_world_desired, -1)]
+        if tuple(lenses) != (0, 1) and not (workers and workers > 1):
+            from twin.apps.run import _blank
+
+            def render_at(T_world_rig, iteration):  # noqa: F811 - the run renders only the used lenses
+                light = scene.light_at(iteration)
+                return [renderer.render_lens(i, T_world_rig @ T, light) if i in lenses else _blank(c)
+                        for i, (c, T) in enumerate(zip(rig.cameras, T_flange_lens))]
 
         if robot is not None:
             plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.get("frame_period_s", 1 / 30))

@@ -1,0 +1,827 @@
+"""`twin campaign`: the paper's simulation protocol (Sec. IV, Table I) as a campaign of servo runs.
+
+A campaign file (YAML; ``runs/sim/table1.yaml`` is the commented example of every field) is
+validated (errors name the file and the field), then expanded deterministically into a fixed,
+ordered list of runs. The runs go to a local process pool (``concurrent.futures``, spawn context,
+``OPENBLAS_NUM_THREADS=1`` in every worker) or to a Ray cluster (``--ray``; the same task function);
+each task is :func:`twin.apps.run.execute` into ``DIR/runs/<run_id>/`` without a recording, and
+returns its summary. Only this parent process writes ``DIR/results.sqlite``
+(:mod:`twin.campaign_store`), one transaction per finished run. SIGINT / SIGTERM: no new run is
+submitted, queued runs are cancelled, running ones end at their next iteration (outcome
+'interrupted', never recorded) and the parent exits with 130 / 143; a SIGKILLed parent's workers
+notice within a second and exit. ``--resume`` skips the recorded runs and runs the rest.
+
+Expansion (:func:`expand`), from ONE ``numpy.random.Generator(PCG64(seed))`` drawn in this fixed
+order, independent of ``--limit`` / ``--workers`` / ``--ray``::
+
+    for pose p = 1..n_poses:
+        desired pose: repeat { x, y, z uniform in a free box (box chosen with probability ∝ its
+            volume; z also limited to poses.height_m); yaw uniform in poses.yaw_deg; roll, pitch
+            uniform in ±poses.roll_pitch_deg } until the rig origin has clearance >= clearance_m
+            and is >= min_separation_m from every earlier desired pose
+        for difficulty d_k, k = 1..K:
+            displacement: repeat { |t_i| uniform in t_range_m, |θu_i| uniform in r_range_deg,
+                i = x, y, z, each with a random sign (the paper's ±[a, b]^3) } until the start
+                (T_world_start = T_world_desired @ exp(Δr)) is inside the scene's bounds with
+                clearance >= start_clearance_m and, if path_clearance_m is set, every point of the
+                straight segment start → desired (5 cm steps) has clearance >= path_clearance_m
+        for method in methods: run ``p{p:02d}-d{k}-{method}`` (all methods share the start)
+
+The resampling (rejection) uses the same generator, so it is deterministic too; a pose's draws
+depend only on the draws before it, so the first n poses of a campaign do not change when
+n_poses grows. Clearance is measured at the rig origin (the flange frame; the lens centres are
+≈ 0.17 m from it, so clearances should exceed ~0.2 m). "Free box": the scene's ``free_boxes``
+(PyBullet scenes, :func:`twin.world.scenes.build_scene`: the sampling regions of the rooms) or
+the analytic room's interior; "bounds": the scene's ``cell_box`` (the house: its whole shell) or
+the analytic room -- starts are not held to the free boxes, whose height band (house: 0.8 m) is
+narrower than a d3 displacement (each component 0.66-1 m); clearance: :meth:`Scene.clearance`
+(PyBullet: obstacles include floor, ceiling and walls) or the distance to the nearest wall
+(analytic). Rejection makes the displacements conditional on a feasible start (e.g. near the
+floor or ceiling the sign of the vertical component is constrained); pick desired heights that
+leave room both ways (house: ~1.3 m in a 2.6 m high shell).
+
+Run ids are ordered pose-major, then difficulty, then method; ``--limit K`` takes the first K.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import click
+
+from twin.photometric import METHODS
+from twin.runfile import SCENES, RunFileError, RunSpec, parse_run
+
+#: bump when the expansion algorithm changes (part of the config hash: old results are not resumed).
+SAMPLER_VERSION = "twin-campaign-sampler/1"
+#: Table I values as printed in the paper: CS (%), TL, TA, CN (see twin/apps/table.py on units).
+PAPER_METRICS = ("cs", "tl", "ta", "cn")
+
+
+class CampaignError(ValueError):
+    """A malformed campaign file or an impossible sampling; the message names the file and field."""
+
+
+def _err(path, fld, msg):
+    return CampaignError(f"{path}: field '{fld}': {msg}")
+
+
+def _num(path, fld, v, *, positive=False, nonneg=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(path, fld, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+    if not math.isfinite(v):
+        raise _err(path, fld, f"expected a finite number, got {v!r}")
+    if integer and not float(v).is_integer():
+        raise _err(path, fld, f"expected an integer, got {v!r}")
+    if positive and not v > 0:
+        raise _err(path, fld, f"expected a positive number, got {v!r}")
+    if nonneg and v < 0:
+        raise _err(path, fld, f"expected a non-negative number, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _range(path, fld, v, lo_min=0.0, hi_max=None):
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise _err(path, fld, f"expected [low, high], got {v!r}")
+    a, b = (_num(path, f"{fld}[{i}]", x) for i, x in enumerate(v))
+    if lo_min is not None and a < lo_min:
+        raise _err(path, fld, f"expected low >= {lo_min:g}, got {a!r}")
+    if b < a:
+        raise _err(path, fld, f"expected low <= high, got [{a!r}, {b!r}]")
+    if hi_max is not None and b > hi_max:
+        raise _err(path, fld, f"expected high <= {hi_max:g}, got {b!r}")
+    return (a, b)
+
+
+def _keys(path, fld, d, required=(), optional=()):
+    if not isinstance(d, dict):
+        raise _err(path, fld, f"expected a mapping, got {type(d).__name__} {d!r:.60}")
+    for k in required:
+        if k not in d:
+            raise _err(path, f"{fld}.{k}" if fld else k, "missing")
+    for k in d:
+        if k not in required and k not in optional:
+            raise _err(path, f"{fld}.{k}" if fld else k, f"unknown field (allowed: {', '.join((*required, *optional))})")
+
+
+# ---------------------------------------------------------------------------------- the file
+@dataclass(frozen=True)
+class PoseSampling:
+    """How desired poses and start poses are drawn (see the module docstring)."""
+
+    height_m: tuple = (1.0, 1.6)
+    clearance_m: float = 0.5
+    start_clearance_m: float = 0.3
+    path_clearance_m: float | None = None
+    min_separation_m: float = 0.0
+    yaw_deg: tuple = (-180.0, 180.0)
+    roll_pitch_deg: float = 5.0
+    max_tries: int = 20000
+
+
+@dataclass(frozen=True)
+class Difficulty:
+    """d_k: each |t_i| in t_range_m and each |θu_i| in r_range_deg, random signs."""
+
+    name: str
+    t_range_m: tuple
+    r_range_deg: tuple
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    name: str
+    scene: str
+    scene_seed: int
+    n_poses: int
+    seed: int
+    poses: PoseSampling
+    difficulties: tuple  # of Difficulty, d1..dK
+    methods: tuple
+    run: dict  # base run settings (camera, feature, control, loop, render, safety, sensor, calib)
+    title: str = ""
+    paper: dict = field(default_factory=dict)  # method -> d_k -> {cs, tl, ta, cn} as printed in Table I
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        """Normalised, JSON-able form (the config hash is computed from it)."""
+        return {
+            "campaign": self.name, "title": self.title, "scene": {"name": self.scene, "seed": self.scene_seed},
+            "n_poses": self.n_poses, "seed": self.seed,
+            "poses": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.poses.__dict__.items()},
+            "difficulties": {d.name: {"t_range_m": list(d.t_range_m), "r_range_deg": list(d.r_range_deg)}
+                             for d in self.difficulties},
+            "methods": list(self.methods), "run": self.run, "paper": self.paper,
+        }
+
+
+def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
+    """Validate a campaign document (already YAML-loaded); errors name the file and the field."""
+    _keys(path, "", doc, ("campaign", "scene", "n_poses", "seed", "difficulties"),
+          ("title", "poses", "methods", "run", "paper"))
+    name = doc["campaign"]
+    if not isinstance(name, str) or not name or "/" in name:
+        raise _err(path, "campaign", f"expected a non-empty name without '/', got {name!r}")
+    sc = doc["scene"]
+    _keys(path, "scene", sc, ("name",), ("seed",))
+    if sc["name"] not in SCENES:
+        raise _err(path, "scene.name", f"expected one of {', '.join(SCENES)}, got {sc['name']!r}")
+    scene_seed = _num(path, "scene.seed", sc.get("seed", 0), integer=True, nonneg=True)
+    n_poses = _num(path, "n_poses", doc["n_poses"], integer=True, positive=True)
+    seed = _num(path, "seed", doc["seed"], integer=True, nonneg=True)
+
+    ps = doc.get("poses", {}) or {}
+    defaults = PoseSampling()
+    _keys(path, "poses", ps, (), tuple(defaults.__dict__))
+    kw = {}
+    if "height_m" in ps:
+        kw["height_m"] = _range(path, "poses.height_m", ps["height_m"], lo_min=None)
+    if "yaw_deg" in ps:
+        kw["yaw_deg"] = _range(path, "poses.yaw_deg", ps["yaw_deg"], lo_min=-180.0, hi_max=180.0)
+    for k in ("clearance_m", "start_clearance_m", "min_separation_m"):
+        if k in ps:
+            kw[k] = _num(path, f"poses.{k}", ps[k], nonneg=True)
+    if ps.get("path_clearance_m") is not None:
+        kw["path_clearance_m"] = _num(path, "poses.path_clearance_m", ps["path_clearance_m"], nonneg=True)
+    if "roll_pitch_deg" in ps:
+        kw["roll_pitch_deg"] = _num(path, "poses.roll_pitch_deg", ps["roll_pitch_deg"], nonneg=True)
+        if kw["roll_pitch_deg"] > 90:
+            raise _err(path, "poses.roll_pitch_deg", f"expected at most 90, got {kw['roll_pitch_deg']!r}")
+    if "max_tries" in ps:
+        kw["max_tries"] = _num(path, "poses.max_tries", ps["max_tries"], integer=True, positive=True)
+    poses = PoseSampling(**kw)
+
+    dd = doc["difficulties"]
+    if not isinstance(dd, dict) or not dd:
+        raise _err(path, "difficulties", f"expected a mapping d1: {{t_range_m, r_range_deg}}, d2: ..., got {dd!r:.60}")
+    diffs = []
+    for i, (k, d) in enumerate(dd.items(), start=1):
+        if k != f"d{i}":
+            raise _err(path, f"difficulties.{k}", f"expected the difficulties named d1, d2, ... in order; entry {i} is {k!r}")
+        _keys(path, f"difficulties.{k}", d, ("t_range_m", "r_range_deg"))
+        diffs.append(Difficulty(k, _range(path, f"difficulties.{k}.t_range_m", d["t_range_m"]),
+                                _range(path, f"difficulties.{k}.r_range_deg", d["r_range_deg"], hi_max=180.0)))
+
+    methods = doc.get("methods", list(METHODS))
+    if isinstance(methods, str):
+        methods = [methods]
+    if not isinstance(methods, list) or not methods:
+        raise _err(path, "methods", f"expected a non-empty list of {', '.join(METHODS)}, got {methods!r}")
+    for i, m in enumerate(methods):
+        if m not in METHODS:
+            raise _err(path, f"methods[{i}]", f"expected one of {', '.join(METHODS)}, got {m!r}")
+    if len(set(methods)) != len(methods):
+        raise _err(path, "methods", f"expected distinct methods, got {methods!r}")
+
+    run = doc.get("run", {}) or {}
+    _keys(path, "run", run, (), ("camera", "feature", "control", "loop", "render", "safety", "sensor", "calib"))
+    run = json.loads(json.dumps(run))  # plain data (hashable as JSON)
+
+    paper = doc.get("paper", {}) or {}
+    _keys(path, "paper", paper, (), METHODS)
+    for m, per in paper.items():
+        _keys(path, f"paper.{m}", per, (), [d.name for d in diffs])
+        for dk, vals in per.items():
+            _keys(path, f"paper.{m}.{dk}", vals, (), PAPER_METRICS)
+            for mk, v in vals.items():
+                _num(path, f"paper.{m}.{dk}.{mk}", v, nonneg=True)
+
+    spec = CampaignSpec(name=name, title=str(doc.get("title", "")), scene=sc["name"], scene_seed=scene_seed,
+                        n_poses=n_poses, seed=seed, poses=poses, difficulties=tuple(diffs), methods=tuple(methods),
+                        run=run, paper=paper, source=str(path))
+    base_run_doc(spec, (0.0,) * 6, (0.0,) * 6, "check")  # validates the run settings now
+    return spec
+
+
+def load_campaign(path) -> CampaignSpec:
+    """Read and validate a campaign file."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CampaignError(f"{path}: cannot read campaign file: {exc.strerror or exc}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CampaignError(f"{path}: not valid YAML: {exc}") from None
+    return parse_campaign(doc, path)
+
+
+def base_run_doc(spec: CampaignSpec, desired, displacement, run_id: str, width: int | None = None) -> RunSpec:
+    """The RunSpec of one campaign run: the campaign's ``run`` settings, plant 'free' at the desired
+    pose (t, θu), the displacement; validated by :func:`twin.runfile.parse_run` (its errors are
+    reported against the campaign file's ``run.*`` fields)."""
+    run = spec.run
+    cam = dict(run.get("camera", {}) or {})
+    if width is not None:
+        cam["width"] = int(width)
+    if run.get("calib") is not None:
+        cam["calib"] = run["calib"]
+    doc = {
+        "experiment": f"{spec.name}-{run_id}",
+        "title": f"{spec.name} {run_id}",
+        "scene": {"name": spec.scene, "seed": spec.scene_seed},
+        "plant": {"kind": "free", "desired_pose": {"t_m": list(desired[:3]), "thetau_deg": list(desired[3:])}},
+        "displacement": {"t_m": list(displacement[:3]), "thetau_deg": list(displacement[3:])},
+        "methods": list(spec.methods),
+        "camera": cam,
+        "seed": spec.seed,
+    }
+    for k in ("feature", "control", "loop", "render", "safety", "sensor"):
+        if run.get(k) is not None:
+            doc[k] = run[k]
+    try:
+        return parse_run(doc, spec.source)
+    except RunFileError as exc:
+        msg = str(exc)
+        pre = f"{spec.source}: field '"
+        if msg.startswith(pre):  # the run settings live under run.* (camera.calib is run.calib)
+            rest = msg[len(pre):]
+            rest = rest.replace("camera.calib", "calib", 1) if rest.startswith("camera.calib") else rest
+            msg = f"{pre}run.{rest}"
+        raise CampaignError(msg) from None
+
+
+def config_hash(spec: CampaignSpec, width: int | None = None) -> str:
+    """sha256 of everything that determines the runs (not the title or the paper's values; the
+    ``--width`` override is included; ``--limit`` is not: it only selects a prefix)."""
+    d = spec.to_dict()
+    d.pop("title")
+    d.pop("paper")
+    d["width_override"] = width
+    d["sampler"] = SAMPLER_VERSION
+    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------- expansion
+@dataclass(frozen=True)
+class CampaignRun:
+    seq: int
+    run_id: str
+    pose: int  # 1-based, as the paper's p
+    difficulty: str  # 'd1'...
+    method: str
+    spec: RunSpec
+
+
+class _FreeSpace:
+    """Boxes where poses may lie and a clearance function, for one scene."""
+
+    def __init__(self, boxes, bounds, clearance: Callable, close: Callable = lambda: None):
+        import numpy as np
+
+        self.boxes = [(np.asarray(lo, float), np.asarray(hi, float)) for lo, hi in boxes]
+        self.bounds = (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
+        self.clearance = clearance
+        self.close = close
+
+    def inside(self, p) -> bool:
+        """Is ``p`` inside the scene's bounds (the cell box: where the rig may be at all)?"""
+        import numpy as np
+
+        return bool(np.all(p >= self.bounds[0]) and np.all(p <= self.bounds[1]))
+
+
+def free_space(spec: CampaignSpec) -> _FreeSpace:
+    """The scene's free boxes (desired poses), bounds (start poses) and clearance (analytic: numpy;
+    others: a PyBullet DIRECT client, closed by ``.close()``)."""
+    import numpy as np
+
+    if spec.scene == "analytic":
+        from twin.analytic import AnalyticBoxWorld
+
+        w = AnalyticBoxWorld(seed=spec.scene_seed)
+        return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
+                          lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
+    import pybullet as pb
+
+    from twin.world.scenes import build_scene
+
+    cid = pb.connect(pb.DIRECT)
+    try:
+        scene = build_scene(cid, spec.scene, seed=spec.scene_seed)
+    except BaseException:
+        pb.disconnect(cid)
+        raise
+    boxes = list(getattr(scene, "free_boxes", {}).values()) or [scene.free_box]
+    return _FreeSpace(boxes, scene.cell_box, scene.clearance, lambda: pb.disconnect(cid))
+
+
+def sample_poses(spec: CampaignSpec, space: _FreeSpace):
+    """Desired poses and displacements, drawn as the module docstring says.
+
+    Returns:
+        [(desired (t_m + θu_deg, 6 floats), [displacement per difficulty (6 floats)])] per pose.
+    """
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from twin.geometry import pose_from_tu
+
+    ps = spec.poses
+    rng = np.random.Generator(np.random.PCG64(spec.seed))
+    vols = np.array([float(np.prod(np.clip(hi - lo, 0, None))) for lo, hi in space.boxes])
+    z_lo, z_hi = ps.height_m
+    usable = [(lo, hi) for lo, hi in space.boxes if min(hi[2], z_hi) >= max(lo[2], z_lo)]
+    if not usable:
+        raise CampaignError(f"{spec.source}: field 'poses.height_m': {list(ps.height_m)} does not overlap any free box "
+                            f"of scene {spec.scene!r} ({[[lo.tolist(), hi.tolist()] for lo, hi in space.boxes]})")
+    weights = vols / vols.sum() if vols.sum() > 0 else np.full(len(vols), 1.0 / len(vols))
+
+    def path_ok(a, b):
+        if ps.path_clearance_m is None:
+            return True
+        n = max(2, int(math.ceil(np.linalg.norm(b - a) / 0.05)) + 1)
+        return all(space.clearance(a + s * (b - a)) >= ps.path_clearance_m for s in np.linspace(0, 1, n)[1:-1])
+
+    out = []
+    for p in range(spec.n_poses):
+        for _ in range(ps.max_tries):
+            i = int(rng.choice(len(space.boxes), p=weights))
+            u = rng.uniform(size=3)
+            yaw = rng.uniform(*ps.yaw_deg)
+            pitch, roll = rng.uniform(-ps.roll_pitch_deg, ps.roll_pitch_deg, size=2)
+            lo, hi = space.boxes[i]
+            lo = np.array([lo[0], lo[1], max(lo[2], z_lo)])
+            hi = np.array([hi[0], hi[1], min(hi[2], z_hi)])
+            if hi[2] < lo[2]:
+                continue
+            pos = lo + u * (hi - lo)
+            if space.clearance(pos) < ps.clearance_m:
+                continue
+            if any(np.linalg.norm(pos - np.asarray(q[0][:3])) < ps.min_separation_m for q in out):
+                continue
+            tu = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_rotvec(degrees=True)
+            desired = tuple(float(x) for x in (*pos, *tu))
+            break
+        else:
+            raise CampaignError(f"{spec.source}: field 'poses': no desired pose {p + 1} with clearance "
+                                f"{ps.clearance_m} m / separation {ps.min_separation_m} m found in {ps.max_tries} tries")
+        T_des = pose_from_tu(desired[:3], desired[3:])
+        disps = []
+        for d in spec.difficulties:
+            for _ in range(ps.max_tries):
+                t = rng.uniform(*d.t_range_m, size=3) * rng.choice([-1.0, 1.0], size=3)
+                r = rng.uniform(*d.r_range_deg, size=3) * rng.choice([-1.0, 1.0], size=3)
+                start = (T_des @ pose_from_tu(t, r))[:3, 3]
+                if not space.inside(start) or space.clearance(start) < ps.start_clearance_m:
+                    continue
+                if not path_ok(start, T_des[:3, 3]):
+                    continue
+                disps.append(tuple(float(x) for x in (*t, *r)))
+                break
+            else:
+                raise CampaignError(
+                    f"{spec.source}: field 'difficulties.{d.name}': no start pose for desired pose {p + 1} at "
+                    f"{np.round(desired[:3], 3).tolist()} inside the scene's bounds with clearance {ps.start_clearance_m} m"
+                    f" in {ps.max_tries} tries")
+        out.append((desired, disps))
+    return out
+
+
+def expand(spec: CampaignSpec, width: int | None = None, space: _FreeSpace | None = None) -> list[CampaignRun]:
+    """Every run of the campaign, in the fixed order (pose-major, then difficulty, then method)."""
+    own = space is None
+    space = space or free_space(spec)
+    try:
+        drawn = sample_poses(spec, space)
+    finally:
+        if own:
+            space.close()
+    runs = []
+    for p, (desired, disps) in enumerate(drawn, start=1):
+        for d, disp in zip(spec.difficulties, disps):
+            rs = None
+            for m in spec.methods:
+                rid = f"p{p:02d}-{d.name}-{m}"
+                if rs is None:
+                    rs = base_run_doc(spec, desired, disp, f"p{p:02d}-{d.name}", width)
+                runs.append(CampaignRun(len(runs), rid, p, d.name, m, rs))
+    return runs
+
+
+# ---------------------------------------------------------------------------------- workers
+_WORKER_STOP = None
+
+
+def _watch_parent(ppid: int) -> None:
+    """A worker whose parent died (SIGKILL) exits instead of lingering."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != ppid:
+            os._exit(3)
+
+
+def _worker_init(stop_event, ppid: int) -> None:
+    """Pool worker set-up: one BLAS thread, SIGINT left to the parent, SIGTERM or the parent's stop
+    event ends the current run at its next iteration (outcome 'interrupted', never recorded)."""
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from twin.servo import StopFlag
+
+    class _Stop(StopFlag):
+        def is_set(self) -> bool:
+            if stop_event.is_set() and not super().is_set():
+                self.set("campaign stop")
+            return super().is_set()
+
+    global _WORKER_STOP
+    _WORKER_STOP = _Stop()
+    signal.signal(signal.SIGTERM, lambda signum, frame: _WORKER_STOP.set("SIGTERM"))
+    threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
+
+
+def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str) -> dict:
+    """One campaign run in a worker (pool or Ray): :func:`twin.apps.run.execute` without a recording."""
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    from twin.apps.run import execute
+
+    return execute(spec, method, Path(out_dir), record=False, stop=_WORKER_STOP, progress=False)
+
+
+# ---------------------------------------------------------------------------------- progress
+def _hms(s: float) -> str:
+    s = int(round(max(s, 0)))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Progress:
+    """A progress bar with ETA on a terminal (stderr, redrawn while runs go on), else one plain line
+    per finished run (stdout, for CI logs)."""
+
+    def __init__(self, total: int, already: int, todo: int, tty: bool | None = None):
+        self.total, self.already, self.todo = total, already, todo
+        self.n = 0
+        self.last = ""
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty() if tty is None else tty
+
+    def _rate_eta(self):
+        el = time.perf_counter() - self.t0
+        rate = self.n / el * 60 if el > 0 and self.n else None
+        eta = (self.todo - self.n) * el / self.n if self.n else None
+        return el, rate, eta
+
+    def draw(self) -> None:
+        """Redraw the bar (terminal only): call it while waiting."""
+        if not self.tty:
+            return
+        el, rate, eta = self._rate_eta()
+        done = self.already + self.n
+        w = 30
+        k = int(w * done / max(self.total, 1))
+        sys.stderr.write(f"\r[{'#' * k}{'.' * (w - k)}] {done}/{self.total}  "
+                         f"{'--' if rate is None else f'{rate:.2f}'} runs/min  elapsed {_hms(el)}  "
+                         f"ETA {'--' if eta is None else _hms(eta)}  {self.last:<48.48}")
+        sys.stderr.flush()
+
+    def update(self, run_id: str, what: str) -> None:
+        self.n += 1
+        self.last = f"{run_id}: {what}"
+        if self.tty:
+            self.draw()
+        else:
+            _, rate, eta = self._rate_eta()
+            click.echo(f"[{self.already + self.n}/{self.total}] {run_id}: {what}  ({rate:.2f} runs/min, ETA {_hms(eta)})")
+
+    def close(self) -> None:
+        if self.tty and self.n:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+# ---------------------------------------------------------------------------------- backends
+class _PoolBackend:
+    """concurrent.futures.ProcessPoolExecutor with the spawn context."""
+
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"  # inherited by the spawned workers before numpy loads
+        ctx = mp.get_context("spawn")
+        self.event = ctx.Event()
+        self.workers = workers
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                      initargs=(self.event, os.getpid()))
+        self.capacity = workers + 1
+
+    def submit(self, run: CampaignRun, out_dir: str):
+        return self.ex.submit(run_task, run.run_id, run.spec, run.method, out_dir)
+
+    def wait(self, handles, timeout: float):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, _ = wait(handles, timeout=timeout, return_when=FIRST_COMPLETED)
+        return list(done)
+
+    def result(self, h):
+        """(summary, None), (None, error text) or (None, None) when cancelled."""
+        from concurrent.futures import CancelledError
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return h.result(), None
+        except CancelledError:
+            return None, None
+        except BrokenProcessPool as exc:
+            raise _Broken(f"a worker process died ({exc}); rerun with --resume") from None
+        except Exception as exc:  # noqa: BLE001 - a failing run is recorded, the campaign goes on
+            return None, f"{type(exc).__name__}: {exc}"
+
+    def stop(self, handles) -> None:
+        self.event.set()
+        for h in handles:
+            h.cancel()
+
+    def close(self) -> None:
+        self.ex.shutdown(wait=True, cancel_futures=True)
+
+
+class _Broken(RuntimeError):
+    pass
+
+
+class _RayBackend:
+    """The same task on a Ray cluster (``--ray auto|ADDRESS``, or ``local`` for a new local instance)."""
+
+    def __init__(self, address: str, workers: int | None):
+        try:
+            import ray
+        except ImportError:
+            raise CampaignError("--ray: Ray is not installed (pip install 'twin[ray]')") from None
+        self.ray = ray
+        self.started = False
+        env = {"env_vars": {"OPENBLAS_NUM_THREADS": "1"}}
+        if not ray.is_initialized():
+            try:
+                if address == "local":
+                    ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+                else:
+                    ray.init(address=address, runtime_env=env, log_to_driver=False)
+            except Exception as exc:  # noqa: BLE001 - no cluster there: a one-line input error
+                raise CampaignError(f"--ray {address}: cannot start or reach a Ray cluster: {exc}".splitlines()[0]) from None
+            self.started = True
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = workers or cpus
+        self.capacity = self.workers
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+
+    def submit(self, run: CampaignRun, out_dir: str):
+        return self.remote.remote(run.run_id, run.spec, run.method, out_dir)
+
+    def wait(self, handles, timeout: float):
+        ready, _ = self.ray.wait(list(handles), num_returns=1, timeout=timeout)
+        return ready
+
+    def result(self, h):
+        ray = self.ray
+        try:
+            return ray.get(h), None
+        except (ray.exceptions.TaskCancelledError,):
+            return None, None
+        except ray.exceptions.WorkerCrashedError as exc:
+            return None, f"WorkerCrashedError: {exc}"
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+            if isinstance(cause, KeyboardInterrupt):
+                return None, None
+            return None, f"{type(cause).__name__}: {cause}"
+
+    def stop(self, handles) -> None:
+        for h in handles:
+            self.ray.cancel(h, force=False)  # a running task gets KeyboardInterrupt -> 'interrupted'
+
+    def close(self) -> None:
+        if self.started:
+            self.ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------- the campaign
+@dataclass
+class CampaignReport:
+    out_dir: str
+    n_runs: int  # in the campaign
+    n_selected: int  # after --limit
+    n_done_before: int  # skipped (already done; --resume)
+    n_done_now: int
+    n_errors: int
+    n_remaining: int  # selected but not done (interrupted, errors)
+    wall_time_s: float
+    runs_per_min: float | None
+    workers: int
+    backend: str
+    stopped_by: str | None = None
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def run_campaign(config, out=None, workers: int | None = None, width: int | None = None, limit: int | None = None,
+                 resume: bool = False, ray: str | None = None, progress: bool | None = None,
+                 stop=None) -> CampaignReport:
+    """Expand ``config``, skip finished runs (``resume``), run the rest, commit each as it finishes.
+
+    Args:
+        config: campaign file path.
+        out: results directory (default ``out/campaign/<name>``).
+        workers: processes (pool) or concurrent tasks (Ray); default: the CPU count (Ray: the
+            cluster's CPUs).
+        width: override every run's ``camera.width`` (part of the config hash).
+        limit: run only the first ``limit`` runs of the fixed order.
+        resume: continue ``out`` (same config hash required); without it an existing database is refused.
+        ray: None (process pool), 'auto', 'local' or a Ray address.
+        progress: force the progress bar on/off (default: when stderr is a terminal).
+        stop: a :class:`twin.servo.StopFlag`; SIGINT / SIGTERM set it while the campaign runs.
+
+    Returns:
+        A :class:`CampaignReport`.
+    """
+    from twin import __version__
+    from twin.campaign_store import CampaignStore
+    from twin.servo import StopFlag, stop_on_signals
+
+    spec = load_campaign(config)
+    if limit is not None and limit < 1:
+        raise CampaignError(f"--limit: expected a positive integer, got {limit!r}")
+    if workers is not None and workers < 1:
+        raise CampaignError(f"--workers: expected a positive integer, got {workers!r}")
+    if width is not None and width < 8:
+        raise CampaignError(f"--width: expected at least 8 px, got {width!r}")
+    out = Path(out) if out is not None else Path("out") / "campaign" / spec.name
+    runs = expand(spec, width)
+    selected = runs[:limit] if limit else runs
+    h = config_hash(spec, width)
+    meta_update = {"config_json": spec.to_dict(), "config_path": str(config), "name": spec.name,
+                   "n_runs": len(runs), "run_order": [r.run_id for r in runs], "twin_version": __version__}
+    if resume:  # check the directory before starting any worker or cluster
+        store = CampaignStore.resume(out, h, meta_update)
+        done = store.done_ids()
+    else:
+        CampaignStore.check_new(out)
+        store, done = None, set()
+    todo = [r for r in selected if r.run_id not in done]
+    n_before = len(selected) - len(todo)
+    stop = stop or StopFlag()
+    t0 = time.perf_counter()
+    n_now = n_err = 0
+    backend_name = "ray" if ray else "pool"
+    n_workers = workers or (None if ray else (os.cpu_count() or 1))
+    backend = None
+    try:
+        if todo:  # a Ray address that does not answer fails here, before a database is made
+            backend = _RayBackend(ray, n_workers) if ray else _PoolBackend(n_workers)
+            n_workers = backend.workers
+        if store is None:
+            store = CampaignStore.create(out, dict(meta_update, config_hash=h, width_override=width))
+    except BaseException:
+        if backend is not None:
+            backend.close()
+        if store is not None:
+            store.close()
+        raise
+    bar = Progress(len(selected), n_before, len(todo), tty=progress)
+    try:
+        with stop_on_signals(stop):
+            if backend is not None and not stop.is_set():
+                queue = list(todo)
+                inflight: dict = {}
+                stopping = False
+                while queue or inflight:
+                    if stop.is_set() and not stopping:
+                        stopping = True
+                        queue.clear()
+                        backend.stop(list(inflight))
+                    while queue and len(inflight) < backend.capacity:
+                        r = queue.pop(0)
+                        inflight[backend.submit(r, str(out / "runs" / r.run_id))] = r
+                    if not inflight:
+                        break
+                    bar.draw()
+                    for hdl in backend.wait(list(inflight), 0.25):
+                        r = inflight.pop(hdl)
+                        try:
+                            summary, error = backend.result(hdl)
+                        except _Broken as exc:
+                            if not stop.is_set():
+                                stop.set(str(exc))
+                            summary = error = None
+                        if error is not None and not stopping:
+                            store.record_error(r.run_id, r.seq, r.pose, r.difficulty, r.method, error)
+                            n_err += 1
+                            bar.update(r.run_id, f"ERROR {error}")
+                        elif summary is not None and summary.get("outcome") != "interrupted":
+                            store.record_done(r.run_id, r.seq, r.pose, r.difficulty, r.method, summary)
+                            n_now += 1
+                            bar.update(r.run_id, f"{summary['outcome']}, CS {'yes' if summary['converged'] else 'no'}, "
+                                                 f"{summary['iterations']} it")
+    finally:
+        bar.close()
+        if backend is not None:
+            backend.close()
+        store.close()
+    wall = time.perf_counter() - t0
+    return CampaignReport(
+        out_dir=str(out), n_runs=len(runs), n_selected=len(selected), n_done_before=n_before, n_done_now=n_now,
+        n_errors=n_err, n_remaining=len(todo) - n_now, wall_time_s=wall,
+        runs_per_min=(n_now / wall * 60) if n_now and wall > 0 else None, workers=n_workers or 0,
+        backend=backend_name, stopped_by=stop.signal_name if stop.is_set() else None)
+
+
+# ---------------------------------------------------------------------------------- CLI
+@click.command()
+@click.argument("config", type=click.Path(dir_okay=False))
+@click.option("--workers", type=int, default=None, help="worker processes (default: CPU count; with --ray: cluster CPUs)")
+@click.option("--width", type=int, default=None, help="px per lens for every run (default: the campaign file's)")
+@click.option("--limit", type=int, default=None, help="run only the first K runs of the campaign's fixed order")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="results directory [default: out/campaign/<name>]")
+@click.option("--resume", is_flag=True, help="continue DIR: skip finished runs, rerun unfinished ones")
+@click.option("--ray", "ray_address", default=None, metavar="ADDRESS|auto|local",
+              help="run on a Ray cluster ('auto': the running one; 'local': start one here) [extra twin[ray]]")
+@click.option("--dry-run", is_flag=True, help="print the expanded runs and exit")
+def campaign(config, workers, width, limit, out, resume, ray_address, dry_run):
+    """Run the campaign CONFIG (e.g. runs/sim/table1.yaml) into DIR/results.sqlite."""
+    from twin.campaign_store import CampaignStoreError
+    from twin.cli import fail, input_errors
+
+    try:
+        if dry_run:
+            spec = load_campaign(config)
+            runs = expand(spec, width)
+            def f(v):
+                return "[" + ", ".join(f"{x:8.3f}" for x in v) + "]"
+
+            click.echo("run id              desired t (m)                    desired θu (deg)"
+                       "                 Δt (m)                           Δθu (deg)")
+            for r in runs[:limit] if limit else runs:
+                d, dp = r.spec.displacement, r.spec.plant.desired_pose
+                click.echo(f"{r.run_id:<18}  {f(dp.t_m)}  {f(dp.thetau_deg)}  {f(d.t_m)}  {f(d.thetau_deg)}")
+            click.echo(f"config hash {config_hash(spec, width)}")
+            return
+        rep = run_campaign(config, out=out, workers=workers, width=width, limit=limit, resume=resume, ray=ray_address)
+    except (CampaignError, CampaignStoreError, *input_errors()) as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:  # while expanding or starting the workers: nothing ran yet
+        click.echo("interrupted before any run started", err=True)
+        sys.exit(130)
+    rate = f"{rep.runs_per_min:.2f} runs/min" if rep.runs_per_min else "-"
+    click.echo(f"{rep.out_dir}: {rep.n_done_before + rep.n_done_now}/{rep.n_selected} runs done "
+               f"({rep.n_done_now} now, {rep.n_done_before} before, {rep.n_errors} errors) in {rep.wall_time_s:.1f} s, "
+               f"{rate}, {rep.workers} {rep.backend} worker{'s' if rep.workers != 1 else ''}")
+    if rep.stopped_by:
+        click.echo(f"stopped ({rep.stopped_by}): {rep.n_remaining} runs not finished; continue with --resume", err=True)
+        sys.exit(130 if "SIGINT" in rep.stopped_by else 143 if "SIGTERM" in rep.stopped_by else 1)
+    if rep.n_errors:
+        sys.exit(1)

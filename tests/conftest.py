@@ -9,3 +9,21 @@ import pytest
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A PyBullet DIRECT client per test module."""
+    import pybullet as p
+
+    cid = p.connect(p.DIRECT)
+    yield cid
+    p.disconnect(physicsClientId=cid)
+
+
+@pytest.fixture(scope="module")
+def robot(client):
+    """The A0509 loaded at the world origin of ``client``."""
+    from twin.world.robot import A0509
+
+    return A0509.load(client)

@@ -33,16 +33,6 @@ def realization_error(T_before, v, T_after, dt=DT):
     return float(np.linalg.norm(se3_log(invert(T_before @ se3_exp(v * dt)) @ T_after)) / np.linalg.norm(v * dt))
 
 
-@pytest.fixture(scope="module")
-def client():
-    cid = p.connect(p.DIRECT)
-    yield cid
-    p.disconnect(physicsClientId=cid)
-
-
-@pytest.fixture(scope="module")
-def robot(client):
-    return A0509.load(client)
 
 
 def test_import_does_not_pull_pybullet():

@@ -1,7 +1,6 @@
 """Run files: every shipped file parses; malformed ones are refused naming file, field, expectation."""
 
 import copy
-from pathlib import Path
 
 import pytest
 import yaml

@@ -10,19 +10,8 @@ import pytest
 from twin.plants import ArmPlant
 from twin.safety import (DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor, Violation,
                          bench_control_frame, derive_self_collision_exclusions)
-from twin.world.robot import A0509
 
 
-@pytest.fixture(scope="module")
-def client():
-    cid = p.connect(p.DIRECT)
-    yield cid
-    p.disconnect(physicsClientId=cid)
-
-
-@pytest.fixture(scope="module")
-def robot(client):
-    return A0509.load(client)
 
 
 @pytest.fixture

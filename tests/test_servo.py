@@ -18,7 +18,7 @@ from twin.calib import load_rig
 from twin.photometric import DHFeature, FeatureConfig
 from twin.plants import FreeFlyingPlant
 from twin.runfile import parse_run
-from twin.servo import LoopConfig, RunInfo, StopFlag, run_loop
+from twin.servo import LoopConfig, StopFlag, run_loop
 
 RUN = {
     "experiment": "analytic-d1",

@@ -58,16 +58,6 @@ def rot_angle_deg(Ra, Rb):
     return math.degrees(np.linalg.norm(Rotation.from_matrix(Ra.T @ Rb).as_rotvec()))
 
 
-@pytest.fixture(scope="module")
-def client():
-    cid = p.connect(p.DIRECT)
-    yield cid
-    p.disconnect(physicsClientId=cid)
-
-
-@pytest.fixture(scope="module")
-def robot(client):
-    return A0509.load(client)
 
 
 def test_urdf_loads_with_named_links(robot):

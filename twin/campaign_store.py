@@ -27,6 +27,8 @@ import sqlite3
 import time
 from pathlib import Path
 
+from twin.sinks.summary import json_default
+
 DB_NAME = "results.sqlite"
 
 _SCHEMA = """
@@ -68,16 +70,6 @@ class CampaignStoreError(RuntimeError):
     """The results directory cannot be used as asked (exists without --resume, other config...)."""
 
 
-def _json_default(o):
-    import numpy as np
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
 def _now() -> str:
@@ -125,7 +117,7 @@ class CampaignStore:
             conn.execute("BEGIN")
             for k, v in meta.items():
                 conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                             (k, v if isinstance(v, str) else json.dumps(v, default=_json_default)))
+                             (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
             conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('created_at', ?)", (_now(),))
         return cls(path, conn)
 
@@ -153,7 +145,7 @@ class CampaignStore:
                 store.conn.execute("BEGIN")
                 for k, v in update_meta.items():
                     store.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                                       (k, v if isinstance(v, str) else json.dumps(v, default=_json_default)))
+                                       (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
         return store
 
     @classmethod
@@ -213,7 +205,7 @@ class CampaignStore:
             iterations=summary.get("iterations"), final_t_mm=fe.get("t_norm_mm"), final_r_deg=fe.get("r_norm_deg"),
             initial_t_mm=ie.get("t_norm_mm"), initial_r_deg=ie.get("r_norm_deg"),
             wall_time_s=summary.get("wall_time_s"), finished_at=_now(),
-            summary_json=json.dumps(summary, default=_json_default, allow_nan=True), error=None,
+            summary_json=json.dumps(summary, default=json_default, allow_nan=True), error=None,
         )
         self._write(row)
 

@@ -24,44 +24,44 @@ class RunFileError(ValueError):
     """A malformed run file; the message names the file and the field."""
 
 
-def _err(path, fld, msg):
-    return RunFileError(f"{path}: field '{fld}': {msg}")
+def _err(path, fld, msg, error=None):
+    return (error or RunFileError)(f"{path}: field '{fld}': {msg}")
 
 
-def _num(path, fld, v, *, positive=False, nonneg=False, integer=False):
+def _num(path, fld, v, *, positive=False, nonneg=False, integer=False, error=None):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(path, fld, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+        raise _err(path, fld, f"expected {'an integer' if integer else 'a number'}, got {v!r}", error)
     if not math.isfinite(v):
-        raise _err(path, fld, f"expected a finite number, got {v!r}")
+        raise _err(path, fld, f"expected a finite number, got {v!r}", error)
     if integer and not float(v).is_integer():
-        raise _err(path, fld, f"expected an integer, got {v!r}")
+        raise _err(path, fld, f"expected an integer, got {v!r}", error)
     if positive and not v > 0:
-        raise _err(path, fld, f"expected a positive number, got {v!r}")
+        raise _err(path, fld, f"expected a positive number, got {v!r}", error)
     if nonneg and v < 0:
-        raise _err(path, fld, f"expected a non-negative number, got {v!r}")
+        raise _err(path, fld, f"expected a non-negative number, got {v!r}", error)
     return int(v) if integer else float(v)
 
 
-def _vec(path, fld, v, n):
+def _vec(path, fld, v, n, error=None):
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise _err(path, fld, f"expected a list of {n} numbers, got {v!r}")
-    return tuple(_num(path, f"{fld}[{i}]", x) for i, x in enumerate(v))
+        raise _err(path, fld, f"expected a list of {n} numbers, got {v!r}", error)
+    return tuple(_num(path, f"{fld}[{i}]", x, error=error) for i, x in enumerate(v))
 
 
-def _keys(path, fld, d, required=(), optional=()):
+def _keys(path, fld, d, required=(), optional=(), error=None):
     if not isinstance(d, dict):
-        raise _err(path, fld, f"expected a mapping, got {type(d).__name__} {d!r:.60}")
+        raise _err(path, fld, f"expected a mapping, got {type(d).__name__} {d!r:.60}", error)
     for k in required:
         if k not in d:
-            raise _err(path, f"{fld}.{k}" if fld else k, "missing")
+            raise _err(path, f"{fld}.{k}" if fld else k, "missing", error)
     for k in d:
         if k not in required and k not in optional:
-            raise _err(path, f"{fld}.{k}" if fld else k, f"unknown field (allowed: {', '.join((*required, *optional))})")
+            raise _err(path, f"{fld}.{k}" if fld else k, f"unknown field (allowed: {', '.join((*required, *optional))})", error)
 
 
-def _choice(path, fld, v, choices):
+def _choice(path, fld, v, choices, error=None):
     if v not in choices:
-        raise _err(path, fld, f"expected one of {', '.join(map(str, choices))}, got {v!r}")
+        raise _err(path, fld, f"expected one of {', '.join(map(str, choices))}, got {v!r}", error)
     return v
 
 

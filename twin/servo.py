@@ -253,7 +253,6 @@ def run_loop(
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
-    last = None
     try:
         for it in range(config.max_iterations):
             if stop.is_set():
@@ -297,7 +296,6 @@ def run_loop(
             te = time.perf_counter()
             for k, dtk in (("acquire", tb - ta), ("control", tc - tb), ("plant", td - tc), ("sinks", te - td)):
                 totals[k] += dtk
-            last = rec
             if degenerate is not None:
                 outcome, reason = "degenerate", degenerate
                 it += 1

@@ -57,9 +57,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from functools import partial
+
 import click
 
 from twin.photometric import METHODS
+from twin import runfile as _rf
 from twin.runfile import SCENES, RunFileError, RunSpec, parse_run
 
 #: bump when the expansion algorithm changes (part of the config hash: old results are not resumed).
@@ -72,22 +75,10 @@ class CampaignError(ValueError):
     """A malformed campaign file or an impossible sampling; the message names the file and field."""
 
 
-def _err(path, fld, msg):
-    return CampaignError(f"{path}: field '{fld}': {msg}")
-
-
-def _num(path, fld, v, *, positive=False, nonneg=False, integer=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(path, fld, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
-    if not math.isfinite(v):
-        raise _err(path, fld, f"expected a finite number, got {v!r}")
-    if integer and not float(v).is_integer():
-        raise _err(path, fld, f"expected an integer, got {v!r}")
-    if positive and not v > 0:
-        raise _err(path, fld, f"expected a positive number, got {v!r}")
-    if nonneg and v < 0:
-        raise _err(path, fld, f"expected a non-negative number, got {v!r}")
-    return int(v) if integer else float(v)
+# The field validators of run files, raising CampaignError (same messages: file, field, expectation).
+_err = partial(_rf._err, error=CampaignError)
+_num = partial(_rf._num, error=CampaignError)
+_keys = partial(_rf._keys, error=CampaignError)
 
 
 def _range(path, fld, v, lo_min=0.0, hi_max=None):
@@ -101,17 +92,6 @@ def _range(path, fld, v, lo_min=0.0, hi_max=None):
     if hi_max is not None and b > hi_max:
         raise _err(path, fld, f"expected high <= {hi_max:g}, got {b!r}")
     return (a, b)
-
-
-def _keys(path, fld, d, required=(), optional=()):
-    if not isinstance(d, dict):
-        raise _err(path, fld, f"expected a mapping, got {type(d).__name__} {d!r:.60}")
-    for k in required:
-        if k not in d:
-            raise _err(path, f"{fld}.{k}" if fld else k, "missing")
-    for k in d:
-        if k not in required and k not in optional:
-            raise _err(path, f"{fld}.{k}" if fld else k, f"unknown field (allowed: {', '.join((*required, *optional))})")
 
 
 # ---------------------------------------------------------------------------------- the file

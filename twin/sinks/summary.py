@@ -48,11 +48,12 @@ def versions() -> dict:
 
 def write_json_atomic(path: Path, doc) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=_json_default, allow_nan=True))
+    tmp.write_text(json.dumps(doc, indent=2, default=json_default, allow_nan=True))
     os.replace(tmp, path)
 
 
-def _json_default(o):
+def json_default(o):
+    """``json.dumps(default=...)`` for numpy values."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):

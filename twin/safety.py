@@ -499,16 +499,14 @@ def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
         "physics_step_ms", "check_full_ms", "check_substep_ms" (the checks after a 0.01-deg joint
         move, reset included); "n", "substeps"}.
     """
-    import pybullet as p
-
     from twin.plants import ArmPlant, dls_joint_velocities
+    from twin.world.client import add_box_obstacle, connect_direct, disconnect
     from twin.world.robot import A0509
 
-    cid = p.connect(p.DIRECT)
+    cid = connect_direct()
     try:
         robot = A0509.load(cid)
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.6, 0.8, 0.02], physicsClientId=cid)
-        table = p.createMultiBody(0, col, basePosition=[0.5, 0.0, -0.02], physicsClientId=cid)
+        table = add_box_obstacle(cid, [0.6, 0.8, 0.02], [0.5, 0.0, -0.02])
         q_ready = robot.named_configuration("ready")
         cfg = SafetyConfig(cell_box_min=(-0.5, -1.0, 0.0), cell_box_max=(1.2, 1.0, 1.5))
         rng = np.random.default_rng(seed)
@@ -556,4 +554,4 @@ def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
         out["physics_step_ms"] = med(lambda: robot.step_physics(1))
         return out
     finally:
-        p.disconnect(physicsClientId=cid)
+        disconnect(cid)

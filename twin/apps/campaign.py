@@ -325,18 +325,17 @@ def free_space(spec: CampaignSpec) -> _FreeSpace:
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
                           lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
-    import pybullet as pb
-
+    from twin.world.client import connect_direct, disconnect
     from twin.world.scenes import build_scene
 
-    cid = pb.connect(pb.DIRECT)
+    cid = connect_direct()
     try:
         scene = build_scene(cid, spec.scene, seed=spec.scene_seed)
     except BaseException:
-        pb.disconnect(cid)
+        disconnect(cid)
         raise
     boxes = list(getattr(scene, "free_boxes", {}).values()) or [scene.free_box]
-    return _FreeSpace(boxes, scene.cell_box, scene.clearance, lambda: pb.disconnect(cid))
+    return _FreeSpace(boxes, scene.cell_box, scene.clearance, lambda: disconnect(cid))
 
 
 def sample_poses(spec: CampaignSpec, space: _FreeSpace):

@@ -45,14 +45,14 @@ def path_check(robot, monitor, q_star, T_world_desired, D, n=8):
 
 def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200):
     """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible."""
-    import pybullet as p
-
     from twin.plants import _newton_ik
     from twin.safety import SafetyConfig, SafetyMonitor
     from twin.world.robot import A0509
     from twin.world.scenes import build_scene
 
-    cid = p.connect(p.DIRECT)
+    from twin.world.client import connect_direct, disconnect
+
+    cid = connect_direct()
     try:
         scene = build_scene(cid, scene_name, 0, people=[])
         robot = A0509.load(cid, scene.T_world_base)
@@ -89,4 +89,4 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
         return None if best is None else {"q_star_rad": best[1], "min_manipulability": best[0][1],
                                           "min_distance_m": best[0][2]}
     finally:
-        p.disconnect(cid)
+        disconnect(cid)

@@ -24,8 +24,6 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
         iteration: servo iteration (selects the light of a light schedule, e.g. ``hall``).
         settings: :class:`twin.world.renderer.RenderSettings` (default settings if None).
     """
-    import pybullet as p
-
     from twin.calib import load_rig
     from twin.geometry import make_pose, pose_from_tu
     from twin.world.renderer import DHRenderer, lens_pose_list
@@ -34,7 +32,9 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
     if joints_deg is not None and pose is not None:
         raise click.UsageError("give --joints or --pose, not both")
     rig = load_rig(calib, width=int(width))
-    cid = p.connect(p.DIRECT)
+    from twin.world.client import connect_direct, disconnect
+
+    cid = connect_direct()
     try:
         sc = build_scene(cid, scene, seed=seed)
         sc.set_time(time_s)
@@ -64,7 +64,7 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
             halves.append(np.where(visible, np.clip(np.rint(li.image), 0, 255), 0).astype(np.uint8))
         return np.hstack(halves)
     finally:
-        p.disconnect(cid)
+        disconnect(cid)
 
 
 @click.command("snapshot")

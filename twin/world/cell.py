@@ -18,18 +18,11 @@ Conventions:
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 
 from twin.geometry import pose_from_tu
+from twin.world.client import connect_direct, disconnect
 
 DESIRED_TIME_S = -20.0
-
-
-def _connect() -> int:
-    cid = p.connect(p.DIRECT)
-    if cid < 0:
-        raise RuntimeError("could not open a PyBullet DIRECT client")
-    return cid
 
 
 def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
@@ -51,8 +44,8 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
         overrides["light"] = light_over
     if spec.events:
         overrides["light_schedule"] = {"events": [{"iteration": e.iteration, "state": e.lights} for e in spec.events]}
-    cid = _connect()
-    closers = [lambda: p.disconnect(cid)]
+    cid = connect_direct()
+    closers = [lambda: disconnect(cid)]
 
     def close():
         for c in reversed(closers):

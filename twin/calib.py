@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from twin.camera import UnifiedCamera
 from twin.geometry import invert, make_pose, twist_transform
+from twin.yamlio import read_yaml
 
 _INTRINSIC_FIELDS = ("au", "av", "u0", "v0", "xi", "width", "height")
 _INTRINSIC_OPTIONAL = ("fov_deg",)
@@ -154,14 +154,7 @@ def load_rig(path=None, width=None) -> DHRig:
         CalibrationError: naming the file and the field.
     """
     path = Path(path) if path is not None else default_calib_path()
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read calibration file: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise CalibrationError(f"{path}: not valid YAML: {exc}") from None
+    doc = read_yaml(path, "calibration file", CalibrationError)
     _check_keys(path, "", doc, ("format", "lenses"), ("name", "rig_frame"))
     if doc["format"] != "twin-dh-rig/1":
         raise _err(path, "format", f"expected 'twin-dh-rig/1', got {doc['format']!r}")

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
 
 from twin.photometric import METHODS
+from twin.yamlio import read_yaml
 
 SCENES = ("lab", "lab_people", "hall", "house", "analytic")
 PLANTS = ("arm", "free")
@@ -266,15 +266,7 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
 def load_run(path) -> RunSpec:
     """Read and validate a run file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise RunFileError(f"{path}: cannot read run file: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise RunFileError(f"{path}: not valid YAML: {exc}") from None
-    return parse_run(doc, path)
+    return parse_run(read_yaml(path, "run file", RunFileError), path)
 
 
 def runs_dir() -> Path:

@@ -225,18 +225,10 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
 
 def load_campaign(path) -> CampaignSpec:
     """Read and validate a campaign file."""
-    import yaml
+    from twin.yamlio import read_yaml
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CampaignError(f"{path}: cannot read campaign file: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise CampaignError(f"{path}: not valid YAML: {exc}") from None
-    return parse_campaign(doc, path)
+    return parse_campaign(read_yaml(path, "campaign file", CampaignError), path)
 
 
 def base_run_doc(spec: CampaignSpec, desired, displacement, run_id: str, width: int | None = None) -> RunSpec:

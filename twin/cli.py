@@ -69,12 +69,15 @@ def cli():
 @click.option("--no-record", is_flag=True, help="skip the Rerun recording")
 @click.option("--preset", type=click.Choice(["ideal", "realistic"]), default=None,
               help="sensor realism preset (default: the run file's; the real experiments use 'realistic')")
-def replay(which, method, width, max_iter, out, no_record, preset):
+@click.option("--render-workers", type=click.IntRange(0, 2), default=0, show_default=True,
+              help="2: render the two lenses in two worker processes (same images, ~1.6x faster)")
+def replay(which, method, width, max_iter, out, no_record, preset, render_workers):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
     try:
-        replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset)
+        replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset,
+                    render_workers=render_workers)
     except input_errors() as exc:
         fail(str(exc))
 

@@ -73,7 +73,7 @@ def markdown_table(rows) -> str:
         for r in rows)
 
 
-def _run_all(specs_methods, out, record):
+def _run_all(specs_methods, out, record, render_workers=0):
     from twin.apps.run import execute
 
     out = Path(out)
@@ -83,14 +83,15 @@ def _run_all(specs_methods, out, record):
         for spec, method in specs_methods:
             if stop.is_set():
                 break
-            s = execute(spec, method, out / f"{spec.experiment}-{method}", record=record, stop=stop)
+            s = execute(spec, method, out / f"{spec.experiment}-{method}", record=record, stop=stop,
+                        render_workers=render_workers)
             summaries.append(s)
             click.echo(f"{spec.experiment} {method}: {s['outcome']} after {s['iterations']} it, final {_fmt_err(s['final_error'])}, "
                        f"{s['iterations_per_s'] or 0:.1f} it/s -> {out / f'{spec.experiment}-{method}'}")
     return summaries
 
 
-def replay_main(which, method, width, max_iter, out, record=True, preset=None):
+def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0):
     specs = [load_run(p) for p in resolve_runs(which)]
     todo = []
     for spec in specs:
@@ -101,7 +102,7 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None):
         spec = spec.with_overrides(width=width, loop=loop, sensor=sensor)
         methods = spec.methods if method == "all" else (method,)
         todo += [(spec, m) for m in methods]
-    summaries = _run_all(todo, out, record)
+    summaries = _run_all(todo, out, record, render_workers)
     rows = table_rows(summaries)
     md = markdown_table(rows)
     click.echo("\n" + md)

@@ -25,6 +25,12 @@ class LensImage:
     mask: np.ndarray
     range_m: np.ndarray | None = None
 
+    @classmethod
+    def blank(cls, camera: UnifiedCamera) -> "LensImage":
+        """A lens that is not acquired: zeros, no valid pixel."""
+        z = np.zeros((camera.height, camera.width), np.float32)
+        return cls(z, np.zeros(z.shape, bool), None)
+
 
 class AnalyticBoxWorld:
     """An axis-aligned box room [lo, hi] (m) with a seeded solid texture on its walls.

@@ -24,6 +24,10 @@ class RunFileError(ValueError):
     """A malformed run file; the message names the file and the field."""
 
 
+class StartError(RuntimeError):
+    """The run cannot start (unreachable or colliding start, bad scene...): a one-line reason."""
+
+
 def _err(path, fld, msg, error=None):
     return (error or RunFileError)(f"{path}: field '{fld}': {msg}")
 
@@ -63,6 +67,18 @@ def _choice(path, fld, v, choices, error=None):
     if v not in choices:
         raise _err(path, fld, f"expected one of {', '.join(map(str, choices))}, got {v!r}", error)
     return v
+
+
+def parse_methods(path, doc, error=None) -> list:
+    """The document's ``methods`` (a name or a non-empty list of METHODS; default all)."""
+    methods = doc.get("methods", list(METHODS))
+    if isinstance(methods, str):
+        methods = [methods]
+    if not isinstance(methods, list) or not methods:
+        raise _err(path, "methods", f"expected a non-empty list of {', '.join(METHODS)}, got {methods!r}", error)
+    for i, m in enumerate(methods):
+        _choice(path, f"methods[{i}]", m, METHODS, error)
+    return methods
 
 
 @dataclass(frozen=True)
@@ -194,13 +210,7 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
     if scene_name == "analytic" and kind != "free":
         raise _err(path, "plant.kind", "the 'analytic' scene has no robot: expected 'free'")
 
-    methods = doc.get("methods", list(METHODS))
-    if isinstance(methods, str):
-        methods = [methods]
-    if not isinstance(methods, list) or not methods:
-        raise _err(path, "methods", f"expected a non-empty list of {', '.join(METHODS)}, got {methods!r}")
-    for i, m in enumerate(methods):
-        _choice(path, f"methods[{i}]", m, METHODS)
+    methods = parse_methods(path, doc)
 
     cam = doc.get("camera", {})
     _keys(path, "camera", cam, (), ("width", "calib"))

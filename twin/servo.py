@@ -243,8 +243,8 @@ def run_loop(
         ranges: optional ``ranges(acquisition) -> range maps`` for a true-depth L (default rho const).
     """
     stop = stop or StopFlag()
-    for s in sinks:
-        if info is not None:
+    if info is not None:
+        for s in sinks:
             s.on_start(info)
     stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations,
                    config.stall_motion_m, config.stall_motion_deg)

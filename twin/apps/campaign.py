@@ -192,14 +192,7 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
         diffs.append(Difficulty(k, _range(path, f"difficulties.{k}.t_range_m", d["t_range_m"]),
                                 _range(path, f"difficulties.{k}.r_range_deg", d["r_range_deg"], hi_max=180.0)))
 
-    methods = doc.get("methods", list(METHODS))
-    if isinstance(methods, str):
-        methods = [methods]
-    if not isinstance(methods, list) or not methods:
-        raise _err(path, "methods", f"expected a non-empty list of {', '.join(METHODS)}, got {methods!r}")
-    for i, m in enumerate(methods):
-        if m not in METHODS:
-            raise _err(path, f"methods[{i}]", f"expected one of {', '.join(METHODS)}, got {m!r}")
+    methods = _rf.parse_methods(path, doc, error=CampaignError)
     if len(set(methods)) != len(methods):
         raise _err(path, "methods", f"expected distinct methods, got {methods!r}")
 

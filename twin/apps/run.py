@@ -14,19 +14,15 @@ from twin.calib import load_rig
 from twin.control import ControlConfig, PhotometricServo
 from twin.geometry import pose_from_tu
 from twin.photometric import DHFeature, FeatureConfig
-from twin.runfile import RunSpec
+from twin.runfile import RunSpec, StartError  # noqa: F401 - StartError re-exported for callers
 from twin.servo import LoopConfig, RunInfo, StopFlag, run_loop
 from twin.sinks.progress import ProgressSink
 from twin.sinks.summary import SummarySink
 
 
-class StartError(RuntimeError):
-    """The run cannot start (unreachable or colliding start, bad scene...): a one-line reason."""
-
-
 def _analytic_world(spec: RunSpec, rig, lenses=(0, 1)):
     """The numpy box room and a free-flying plant (no PyBullet)."""
-    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.analytic import AnalyticBoxWorld, LensImage, lens_poses
     from twin.plants import FreeFlyingPlant
 
     world = AnalyticBoxWorld(seed=spec.scene_seed)
@@ -42,19 +38,11 @@ def _analytic_world(spec: RunSpec, rig, lenses=(0, 1)):
 
     def acquire(iteration, time_s):
         poses = lens_poses(plant.rig_pose(), rig.T_flange_camera)
-        return [world.render_lens(c, T) if i in lenses else _blank(c) for i, (c, T) in enumerate(zip(rig.cameras, poses))]
+        return [world.render_lens(c, T) if i in lenses else LensImage.blank(c) for i, (c, T) in enumerate(zip(rig.cameras, poses))]
 
     return dict(plant=plant, acquire=acquire, desired_images=desired, T_world_desired=T_world_desired,
                 T_world_start=T_world_start, describe={"scene": "analytic", "seed": spec.scene_seed},
                 robot_view=None, close=lambda: None, q_desired=None, q_start=None)
-
-
-def _blank(camera):
-    """A lens that is not acquired (HPVS without recording): zeros, no valid pixel."""
-    from twin.analytic import LensImage
-
-    z = np.zeros((camera.height, camera.width), np.float32)
-    return LensImage(z, np.zeros(z.shape, bool), None)
 
 
 def build(spec: RunSpec, rig, render_workers: int = 0, lenses=(0, 1)):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from twin.geometry import pose_from_tu
+from twin.runfile import StartError
 from twin.world.client import connect_direct, disconnect
 
 DESIRED_TIME_S = -20.0
@@ -29,7 +30,7 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
     """Build the world of ``spec`` (see module doc). ``workers=2`` renders the lenses in two
     worker processes (ParallelDHRenderer); 0 renders in this process. During the run only
     ``lenses`` are rendered (the others come back blank); the desired acquisition has both."""
-    from twin.apps.run import StartError
+    from twin.analytic import LensImage
     from twin.plants import ArmPlant, FreeFlyingPlant, StartPoseError, solve_start_configuration
     from twin.safety import SafetyConfig, SafetyMonitor
     from twin.world.renderer import DHRenderer, ParallelDHRenderer, RenderSettings
@@ -96,25 +97,24 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
 
         T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
 
-        if workers and workers > 1:
+        parallel = bool(workers and workers > 1)
+        if parallel:
             renderer = ParallelDHRenderer(rig.cameras, settings, scene=scene, robot=robot if robot is not None else None)
             closers.append(renderer.close)
         else:
             renderer = DHRenderer(cid, rig.cameras, settings)
 
-        def render_at(T_world_rig, iteration):
-            return renderer.render([T_world_rig @ T for T in T_flange_lens], light=scene.light_at(iteration))
+        def render_at(T_world_rig, iteration, only=None):
+            """Both lenses, or only the lenses ``only`` (others blank; workers always render both)."""
+            light = scene.light_at(iteration)
+            if only is None or parallel or tuple(only) == (0, 1):
+                return renderer.render([T_world_rig @ T for T in T_flange_lens], light=light)
+            return [renderer.render_lens(i, T_world_rig @ T, light) if i in only else LensImage.blank(c)
+                    for i, (c, T) in enumerate(zip(rig.cameras, T_flange_lens))]
 
         # desired acquisition at q* / the desired pose, lights on, occluders elsewhere
         scene.set_time(DESIRED_TIME_S)
         desired = [a.image for a in render_at(T_world_desired, -1)]
-        if tuple(lenses) != (0, 1) and not (workers and workers > 1):
-            from twin.apps.run import _blank
-
-            def render_at(T_world_rig, iteration):  # noqa: F811 - the run renders only the used lenses
-                light = scene.light_at(iteration)
-                return [renderer.render_lens(i, T_world_rig @ T, light) if i in lenses else _blank(c)
-                        for i, (c, T) in enumerate(zip(rig.cameras, T_flange_lens))]
 
         if robot is not None:
             plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.get("frame_period_s", 1 / 30))
@@ -133,7 +133,7 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
 
         def acquire(iteration, time_s):
             scene.set_time(time_s)
-            return render_at(plant.rig_pose(), iteration)
+            return render_at(plant.rig_pose(), iteration, lenses)
 
         describe = {
             "scene": scene.describe(),

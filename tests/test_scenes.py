@@ -197,3 +197,17 @@ def test_hall_depth_range(client):
     rng = np.concatenate([li.range_m[li.mask] for li in out])
     assert np.all(np.isfinite(rng))
     assert np.percentile(rng, 1) < 1.5 and rng.max() > 18.0, (np.percentile(rng, 1), rng.max())
+
+
+def test_texture_scale_multiplies_every_tile(client):
+    """texture_scale (scene field) stretches every texture tile: lower-frequency surfaces."""
+    from twin.world.scenes import _Builder
+
+    b = _Builder(client, 0, {"name": "t", "texture_scale": 4.0})
+    _, tile = b.texture({"kind": "wall", "tile_m": 2.0}, "north")
+    assert tile == 8.0
+    assert _Builder(client, 0, {"name": "t"}).texture({"kind": "wall", "tile_m": 2.0}, "north")[1] == 2.0
+    assert build_scene(client, "lab", 0).describe()["texture_scale"] == scene_params("lab")["texture_scale"] == 4.0
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(SceneError, match="texture_scale"):
+            build_scene(client, "lab", 0, texture_scale=bad)

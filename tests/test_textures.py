@@ -30,17 +30,19 @@ def test_deterministic_from_seed():
 
 
 @pytest.mark.parametrize("kind", sorted(k for k in KINDS if k != "lamp"))
-def test_power_spectrum_falls_like_natural_images(kind):
-    """Radially averaged power falls with frequency, log-log slope in the natural-image range in
-    the band below the pre-blur cut-off (|F|^2 ~ f^-2 for natural images; steeper = more
-    low-frequency-dominated, as servoing needs)."""
+def test_power_spectrum_is_low_frequency_dominated(kind):
+    """Radially averaged power falls with frequency, in the band below the 8-texel pre-blur
+    cut-off (power halves near 8.5 cycles per 512 texels), with a log-log slope steeper than
+    natural images' -2: surfaces are smooth (amplitude slope ~2 -> power ~f^-4) and the scene's
+    structure comes from its objects (twin-tex-2; see textures.py)."""
     img = make_texture(3, 512, kind)
     f, P = radial_power_spectrum(img)
-    band = (f >= 2) & (f <= 16)
+    band = (f >= 2) & (f <= 8)
     slope = np.polyfit(np.log(f[band]), np.log(P[band]), 1)[0]
-    assert -4.8 < slope < -1.5, f"{kind}: spectral slope {slope:.2f}"
-    # low frequencies dominate: octave powers decrease
-    octaves = [P[(f >= lo) & (f < 2 * lo)].mean() for lo in (2, 4, 8, 16, 32, 64)]
+    assert -6.0 < slope < -2.5, f"{kind}: spectral slope {slope:.2f}"
+    # low frequencies dominate: octave powers decrease (down to 32-64 cycles, where the blurred
+    # texture reaches the 8-bit quantisation floor)
+    octaves = [P[(f >= lo) & (f < 2 * lo)].mean() for lo in (2, 4, 8, 16, 32)]
     assert all(a > b for a, b in zip(octaves, octaves[1:])), octaves
     # enough contrast to servo on
     grey = img.astype(float) @ np.array([0.299, 0.587, 0.114])

@@ -457,6 +457,7 @@ class Scene:
             "format": SCENE_FORMAT,
             "params_sha1": hashlib.sha1(json.dumps(self.params, sort_keys=True, default=str).encode()).hexdigest(),
             "texture_version": TEXTURE_VERSION,
+            "texture_scale": float(self.params.get("texture_scale", 1.0)),
             "T_world_base": None if self.T_world_base is None else self.T_world_base.tolist(),
             "floor_z": self.floor_z,
             "table_top_z": self.table_top_z,
@@ -479,6 +480,11 @@ class _Builder:
         self.params = params
         self.textures: dict = {}
         self.obstacles: dict = {}
+        #: every tile_m is multiplied by this (the texture's lowest frequency is one cycle per tile)
+        self.texture_scale = float(params.get("texture_scale", 1.0))
+        if not (math.isfinite(self.texture_scale) and self.texture_scale > 0):
+            raise SceneError(f"scene {params.get('name')}: field 'texture_scale': expected a positive number, "
+                             f"got {params.get('texture_scale')!r}")
 
     def _h(self, *parts) -> int:
         return zlib.crc32("/".join(str(x) for x in (self.seed, *parts)).encode()) & 0x7FFFFFFF
@@ -493,7 +499,7 @@ class _Builder:
         if key not in self.textures:
             path = texture_file(self._h("tex", kind, variant), kind, size, blur)
             self.textures[key] = p.loadTexture(str(path), physicsClientId=self.cid)
-        return self.textures[key], float(spec.get("tile_m", 1.0))
+        return self.textures[key], float(spec.get("tile_m", 1.0)) * self.texture_scale
 
     def body(self, name: str, parts, tex_spec: dict, T_world_body, obstacle: bool = True) -> int:
         if name in self.obstacles:

@@ -4,10 +4,14 @@ Why: photometric visual servoing converged in the feasibility study only on low-
 multi-scale content (``facts/feasibility.md``), and TinyRenderer samples textures nearest-neighbour
 without mip-mapping, so every texture here is
 
-* **1/f-like**: a Gaussian random field synthesised in the Fourier domain with amplitude
-  ``|F(f)| ~ f**-slope`` (slope ~ 1.1-1.4, i.e. a power spectrum falling as ``f**-2.2 .. -2.8``,
-  the range of natural images), plus a few large soft-edged shapes (blotches, panels, stripes);
-* **pre-blurred** with a Gaussian of ``blur_px`` texels (done in the Fourier domain);
+* **low-frequency dominated**: a Gaussian random field synthesised in the Fourier domain with
+  amplitude ``|F(f)| ~ f**-slope`` (slope ~ 1.8-2.3), plus a few large soft-edged shapes
+  (blotches, panels, stripes). Surfaces are smooth, as painted walls and floors are: the image's
+  multi-scale structure comes from the objects and their edges, not from surface grain. Version 1
+  (slope 1.0-1.5, 1/f surface detail down to the texel) narrowed the convergence domain: measured
+  on real experiment 6 in the hall (free-flying DHPVS: 468 mm / 59 deg left after 600 iterations
+  against 1.3 mm / 0.02 deg with these spectra; see README, "Scene content");
+* **pre-blurred** with a Gaussian of ``blur_px`` texels (8 by default; done in the Fourier domain);
 * **tileable**: everything is periodic on the texture torus (FFT synthesis, shapes drawn with
   wrapped coordinates, periodic blur), so a texture repeats without seams through UVs > 1;
 * **deterministic**: a pure function of ``(seed, kind, size, blur_px)`` and :data:`TEXTURE_VERSION`
@@ -32,7 +36,7 @@ import cv2
 import numpy as np
 
 #: Bump when the generator changes: it is part of every cache key.
-TEXTURE_VERSION = "twin-tex-1"
+TEXTURE_VERSION = "twin-tex-2"
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,7 @@ class TextureKind:
     """
 
     colors: tuple
-    slope: float = 1.2
+    slope: float = 2.0
     lum_std: float = 0.22
     aniso: float = 1.0
     n_shapes: int = 6
@@ -61,40 +65,40 @@ class TextureKind:
     shape_contrast: float = 0.25
     shape_colors: bool = False
     stripes: int = 0
-    blur_px: float = 4.0
+    blur_px: float = 8.0
     highlights: int = 0
 
 
 #: The texture families. Colours are sRGB 0-255.
 KINDS: dict[str, TextureKind] = {
-    "wall": TextureKind(colors=((196, 190, 178), (166, 170, 174)), slope=1.25, lum_std=0.20, n_shapes=7,
-                        shape_contrast=0.22, blur_px=5.0),
-    "ceiling": TextureKind(colors=((210, 208, 202), (186, 186, 182)), slope=1.3, lum_std=0.15, n_shapes=5,
-                           shape_contrast=0.15, blur_px=6.0),
-    "floor": TextureKind(colors=((132, 126, 116), (98, 102, 108)), slope=1.15, lum_std=0.28, n_shapes=8,
-                         shape_contrast=0.3, blur_px=4.0),
-    "concrete": TextureKind(colors=((150, 148, 142), (120, 122, 124)), slope=1.1, lum_std=0.25, n_shapes=6,
-                            shape_contrast=0.25, blur_px=4.0),
-    "wood": TextureKind(colors=((160, 112, 70), (112, 74, 44)), slope=1.2, lum_std=0.25, aniso=6.0, n_shapes=3,
-                        shape_contrast=0.2, blur_px=3.0),
-    "fabric": TextureKind(colors=((96, 112, 150), (140, 90, 80)), slope=1.1, lum_std=0.25, n_shapes=6,
-                          shape_contrast=0.3, blur_px=3.0),
-    "poster": TextureKind(colors=((220, 210, 190), (60, 90, 140)), slope=1.0, lum_std=0.25, n_shapes=14,
-                          shape_size=(0.1, 0.5), shape_contrast=0.5, shape_colors=True, blur_px=3.0),
-    "books": TextureKind(colors=((150, 60, 50), (50, 80, 130)), slope=1.2, lum_std=0.12, n_shapes=0,
-                         stripes=28, blur_px=2.0),
-    "metal": TextureKind(colors=((150, 156, 166), (96, 102, 112)), slope=1.2, lum_std=0.22, aniso=10.0, n_shapes=4,
-                         shape_contrast=0.2, blur_px=3.0, highlights=5),
-    "glass": TextureKind(colors=((176, 196, 206), (140, 160, 176)), slope=1.35, lum_std=0.12, aniso=3.0, n_shapes=5,
-                         shape_size=(0.05, 0.2), shape_contrast=0.15, blur_px=6.0, highlights=3),
-    "foliage": TextureKind(colors=((60, 110, 50), (30, 70, 35)), slope=1.0, lum_std=0.35, n_shapes=12,
-                           shape_size=(0.06, 0.25), shape_contrast=0.4, blur_px=2.0),
-    "lamp": TextureKind(colors=((248, 248, 244), (238, 238, 236)), slope=1.5, lum_std=0.03, n_shapes=0,
+    "wall": TextureKind(colors=((196, 190, 178), (166, 170, 174)), slope=2.05, lum_std=0.20, n_shapes=7,
+                        shape_contrast=0.22, blur_px=8.0),
+    "ceiling": TextureKind(colors=((210, 208, 202), (186, 186, 182)), slope=2.10, lum_std=0.15, n_shapes=5,
+                           shape_contrast=0.15, blur_px=8.0),
+    "floor": TextureKind(colors=((132, 126, 116), (98, 102, 108)), slope=1.95, lum_std=0.28, n_shapes=8,
+                         shape_contrast=0.3, blur_px=8.0),
+    "concrete": TextureKind(colors=((150, 148, 142), (120, 122, 124)), slope=1.90, lum_std=0.25, n_shapes=6,
+                            shape_contrast=0.25, blur_px=8.0),
+    "wood": TextureKind(colors=((160, 112, 70), (112, 74, 44)), slope=2.00, lum_std=0.25, aniso=6.0, n_shapes=3,
+                        shape_contrast=0.2, blur_px=8.0),
+    "fabric": TextureKind(colors=((96, 112, 150), (140, 90, 80)), slope=1.90, lum_std=0.25, n_shapes=6,
+                          shape_contrast=0.3, blur_px=8.0),
+    "poster": TextureKind(colors=((220, 210, 190), (60, 90, 140)), slope=1.80, lum_std=0.25, n_shapes=14,
+                          shape_size=(0.1, 0.5), shape_contrast=0.5, shape_colors=True, blur_px=8.0),
+    "books": TextureKind(colors=((150, 60, 50), (50, 80, 130)), slope=2.00, lum_std=0.12, n_shapes=0,
+                         stripes=28, blur_px=8.0),
+    "metal": TextureKind(colors=((150, 156, 166), (96, 102, 112)), slope=2.00, lum_std=0.22, aniso=10.0, n_shapes=4,
+                         shape_contrast=0.2, blur_px=8.0, highlights=5),
+    "glass": TextureKind(colors=((176, 196, 206), (140, 160, 176)), slope=2.15, lum_std=0.12, aniso=3.0, n_shapes=5,
+                         shape_size=(0.05, 0.2), shape_contrast=0.15, blur_px=8.0, highlights=3),
+    "foliage": TextureKind(colors=((60, 110, 50), (30, 70, 35)), slope=1.80, lum_std=0.35, n_shapes=12,
+                           shape_size=(0.06, 0.25), shape_contrast=0.4, blur_px=8.0),
+    "lamp": TextureKind(colors=((248, 248, 244), (238, 238, 236)), slope=2.30, lum_std=0.03, n_shapes=0,
                         blur_px=8.0),
-    "skin": TextureKind(colors=((204, 164, 134), (176, 134, 110)), slope=1.3, lum_std=0.12, n_shapes=3,
-                        shape_contrast=0.15, blur_px=4.0),
-    "dark": TextureKind(colors=((70, 72, 78), (46, 48, 54)), slope=1.2, lum_std=0.25, n_shapes=4,
-                        shape_contrast=0.25, blur_px=4.0),
+    "skin": TextureKind(colors=((204, 164, 134), (176, 134, 110)), slope=2.10, lum_std=0.12, n_shapes=3,
+                        shape_contrast=0.15, blur_px=8.0),
+    "dark": TextureKind(colors=((70, 72, 78), (46, 48, 54)), slope=2.00, lum_std=0.25, n_shapes=4,
+                        shape_contrast=0.25, blur_px=8.0),
 }
 
 

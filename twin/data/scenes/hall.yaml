@@ -12,6 +12,11 @@ description: Hall 24 x 14 x 7 m, robot on a pedestal near the west end (experime
 floor_z: 0.0
 max_cell_m: 3.0
 
+# Every tile_m below is multiplied by texture_scale: a texture's lowest frequency is one cycle per
+# tile, so 4 makes surfaces vary over metres rather than decimetres (low-frequency-dominated
+# content; see twin/world/textures.py and the README's "Scene content").
+texture_scale: 4.0
+
 shell:
   min_m: [-4.0, -7.0, 0.0]
   max_m: [20.0, 7.0, 7.0]

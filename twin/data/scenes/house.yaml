@@ -8,6 +8,11 @@ description: House with living room, study, kitchen and bedroom (simulation prot
 floor_z: 0.0
 max_cell_m: 2.0
 
+# Every tile_m below is multiplied by texture_scale: a texture's lowest frequency is one cycle per
+# tile, so 4 makes surfaces vary over metres rather than decimetres (low-frequency-dominated
+# content; see twin/world/textures.py and the README's "Scene content").
+texture_scale: 4.0
+
 shell:
   min_m: [0.0, 0.0, 0.0]
   max_m: [12.0, 9.0, 2.6]

@@ -9,6 +9,11 @@ description: Robot cell - A0509 on a table in a 6 x 5 x 3 m lab
 floor_z: 0.0
 max_cell_m: 2.0            # mesh faces are split into cells of at most this size
 
+# Every tile_m below is multiplied by texture_scale: a texture's lowest frequency is one cycle per
+# tile, so 4 makes surfaces vary over metres rather than decimetres (low-frequency-dominated
+# content; see twin/world/textures.py and the README's "Scene content").
+texture_scale: 4.0
+
 shell:                     # the room interior (floor, ceiling, 4 walls)
   min_m: [-3.0, -2.5, 0.0]
   max_m: [3.0, 2.5, 3.0]

@@ -19,6 +19,7 @@ LAZY = {
     "campaign": "twin.apps.campaign:campaign",
     "table": "twin.apps.table:table",
     "analyze": "twin.apps.analyze:analyze_command",
+    "plan-desired": "twin.apps.plan_desired:plan_desired_command",
 }
 
 

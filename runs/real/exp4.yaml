@@ -7,9 +7,10 @@ scene: {name: lab, seed: 0}
 plant:
   kind: arm            # the Doosan A0509 in PyBullet
   mode: physics        # velocity motors at 240 Hz, the arm lags as a real one does
-  # q* (deg): chosen by twin.apps.plan_desired (seed 0, 300 samples) so that the desired and start
-  # poses and the straight path between them are inside every limit; the paper does not give it.
-  desired_joints_deg: [-86.8, 36.7, 62.2, 0.0, 81.0, 170.3]
+  # q* (deg): chosen by `twin plan-desired runs/real/exp4.yaml` (seed 0, 300 samples): the desired and start
+  # poses, the straight path between them and a tube of +-0.25 m / +-15 deg around it are inside every limit
+  # (DHPVS paths that converge leave the straight line by 0.16-0.24 m); the paper does not give q*.
+  desired_joints_deg: [-49.9, 11.6, 89.3, 0.0, 79.1, 232.1]
 displacement: {t_m: [0.115, 0.145, -0.138], thetau_deg: [4.6, 51.1, 41.8]}
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml

@@ -7,9 +7,10 @@ scene: {name: lab_people, seed: 0}
 plant:
   kind: arm            # the Doosan A0509 in PyBullet
   mode: physics        # velocity motors at 240 Hz, the arm lags as a real one does
-  # q* (deg): chosen by twin.apps.plan_desired (seed 0, 300 samples) so that the desired and start
-  # poses and the straight path between them are inside every limit; the paper does not give it.
-  desired_joints_deg: [10.5, 29.9, 57.2, 0.0, 92.9, 141.0]
+  # q* (deg): chosen by `twin plan-desired runs/real/exp5.yaml` (seed 0, 300 samples): the desired and start
+  # poses, the straight path between them and a tube of +-0.25 m / +-15 deg around it are inside every limit
+  # (DHPVS paths that converge leave the straight line by 0.16-0.24 m); the paper does not give q*.
+  desired_joints_deg: [46.4, -8.5, 95.5, 0.0, 93.0, 147.5]
 displacement: {t_m: [0.179, -0.397, 0.366], thetau_deg: [-2.8, -33.5, -34.4]}
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml

@@ -10,11 +10,16 @@ camera horizontal), rotated about the vertical by a yaw, at sampled flange posit
 the base; for each, IK by continuation along the geodesic T_desired @ exp(s log Delta r),
 s = 0..1 in 8 steps, each checked by the SafetyMonitor. Score: the smallest manipulability along
 the path and the smallest self/environment distance along it, each normalised (0.03 m^3, 0.15 m)
-and capped at 1, summed. `twin plan-desired` prints the best q* for a run file.
+and capped at 1, plus the fraction of a **tube** around the path that is inside every limit: each
+path pose shifted by +-``tube_m`` (0.25 m) along, and turned by +-``tube_deg`` (15 deg) about, the
+world axes (12 poses per path point), reached by IK from the path configuration. No servo follows the straight path exactly (DHPVS's first
+iterations head off it by 0.1-0.2 m in the large-rotation experiments), so a start pose at the edge
+of the reach would make the *set-up* fail, not the method. `twin plan-desired` prints the best q*.
 """
 
 from __future__ import annotations
 
+import click
 import numpy as np
 
 from twin.geometry import make_pose, pose_from_tu, se3_exp, se3_log
@@ -43,7 +48,43 @@ def path_check(robot, monitor, q_star, T_world_desired, D, n=8):
     return True, wmin, dmin, qs
 
 
-def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200):
+def tube_fraction(robot, monitor, T_world_desired, D, qs, tube_m=0.25, tube_deg=15.0, n=8):
+    """Fraction of the poses around the path points T_desired @ exp(k/n log D) -- shifted by
+    +-tube_m along the world axes, and turned by +-tube_deg about the world axes through the rig
+    origin -- that IK reaches (from the path configuration) inside every limit."""
+    from scipy.spatial.transform import Rotation
+
+    from twin.plants import _newton_ik
+
+    xi = se3_log(D)
+    ok = total = 0
+    for k, q_path in enumerate(qs):
+        T = T_world_desired @ se3_exp(xi * k / n)
+        shifted = []
+        for axis in range(3):
+            for sgn in (-1.0, 1.0):
+                if tube_m > 0:
+                    Ts = T.copy()
+                    Ts[axis, 3] += sgn * tube_m
+                    shifted.append(Ts)
+                if tube_deg > 0:
+                    Ts = T.copy()
+                    Ts[:3, :3] = Rotation.from_rotvec(np.eye(3)[axis] * sgn * np.radians(tube_deg)).as_matrix() @ T[:3, :3]
+                    shifted.append(Ts)
+        for Ts in shifted:
+            total += 1
+            q, ep, er = _newton_ik(robot, Ts, q_path, 60, 1e-4, 0.01)
+            if ep > 1e-3 or er > 0.05:
+                continue
+            robot.set_joint_positions(q)
+            monitor.invalidate()
+            viol, _ = monitor.check(0, 0.0, full=True)
+            ok += viol is None
+    return ok / max(total, 1)
+
+
+def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200,
+                               tube_m: float = 0.25, tube_deg: float = 15.0):
     """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible."""
     from twin.plants import _newton_ik
     from twin.safety import SafetyConfig, SafetyMonitor
@@ -80,13 +121,39 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
             q_star, ep, er = _newton_ik(robot, T_d, seed_q, 100, 1e-4, 0.01)
             if ep > 1e-4 or er > 0.01:
                 continue
-            ok, wmin, dmin, _ = path_check(robot, monitor, q_star, robot.flange_pose(), D)
+            T_star = robot.flange_pose()
+            ok, wmin, dmin, qs = path_check(robot, monitor, q_star, T_star, D)
             if not ok:
                 continue
-            score = (min(wmin / 0.03, 1.0) + min(dmin / 0.15, 1.0), wmin, dmin)
+            base_score = min(wmin / 0.03, 1.0) + min(dmin / 0.15, 1.0)
+            if best is not None and base_score + 1.0 <= best[0][0]:
+                continue  # cannot win even with the whole tube free: skip the tube's IK
+            tube = tube_fraction(robot, monitor, T_star, D, qs, tube_m, tube_deg) if (tube_m > 0 or tube_deg > 0) else 0.0
+            score = (base_score + tube, wmin, dmin, tube)
             if best is None or score > best[0]:
                 best = (score, q_star.copy())
         return None if best is None else {"q_star_rad": best[1], "min_manipulability": best[0][1],
-                                          "min_distance_m": best[0][2]}
+                                          "min_distance_m": best[0][2], "tube_fraction": best[0][3]}
     finally:
         disconnect(cid)
+
+
+@click.command("plan-desired")
+@click.argument("run_file")
+@click.option("--samples", default=300, show_default=True, help="candidate desired flange poses")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--tube", "tube_m", default=0.25, show_default=True, help="tube half-width around the path (m); 0: off")
+@click.option("--tube-deg", "tube_deg", default=15.0, show_default=True, help="tube half-angle around the path (deg); 0: off")
+def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
+    """Print a desired arm configuration q* (deg) for RUN_FILE's scene and displacement."""
+    from twin.runfile import load_run
+
+    spec = load_run(run_file)
+    scene = "lab" if spec.scene == "lab_people" else spec.scene
+    res = find_desired_configuration(scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples, tube_m,
+                                     tube_deg)
+    if res is None:
+        raise click.ClickException(f"{run_file}: no feasible desired configuration in {samples} samples")
+    click.echo(f"desired_joints_deg: {np.round(np.degrees(res['q_star_rad']), 1).tolist()}   "
+               f"# min manipulability {res['min_manipulability']:.3f}, min distance {res['min_distance_m']:.3f} m, "
+               f"tube {res['tube_fraction']:.2f}")

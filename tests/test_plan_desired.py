@@ -1,0 +1,25 @@
+"""q* planning: the tube around the straight path (twin.apps.plan_desired)."""
+
+import numpy as np
+
+from twin.apps.plan_desired import path_check, tube_fraction
+from twin.geometry import pose_from_tu
+from twin.safety import SafetyConfig, SafetyMonitor
+
+
+def test_tube_fraction_sees_the_reach_limit(robot):
+    """A small displacement from 'ready' keeps a thin tube inside every limit; a tube wider than
+    the arm's reach cannot be (some shifted poses are unreachable or violate a limit)."""
+    monitor = SafetyMonitor(robot, SafetyConfig(cell_box_min=(-3, -3, 0.0), cell_box_max=(3, 3, 3)), floor_z=-1.0)
+    q = robot.named_configuration("ready")
+    robot.set_joint_positions(q)
+    T_star = robot.flange_pose()
+    D = pose_from_tu([0.03, -0.02, 0.02], [3.0, -2.0, 2.0])
+    ok, wmin, _dmin, qs = path_check(robot, monitor, q, T_star, D, n=4)
+    assert ok and len(qs) == 5 and wmin > 0.005
+    assert tube_fraction(robot, monitor, T_star, D, qs, tube_m=0.03, tube_deg=3.0, n=4) == 1.0
+    wide = tube_fraction(robot, monitor, T_star, D, qs, tube_m=1.2, tube_deg=0.0, n=4)
+    assert 0.0 <= wide < 1.0
+    # the rotational part counts on its own
+    assert tube_fraction(robot, monitor, T_star, D, qs, tube_m=0.0, tube_deg=3.0, n=4) == 1.0
+    assert np.isfinite(wmin)

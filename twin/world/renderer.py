@@ -127,7 +127,14 @@ class RenderSettings:
             default 202 deg renders 5.5 deg (~6 px at W = 200, ~9 px at W = 300) past the 191 deg
             circle: the 3 px mask border, a 7-tap derivative and a 5x5 pre-blur need ~5 px.
         face_scale: cube-face resolution relative to the fisheye centre, face px across 90 deg
-            F = round(face_scale * 2 * max(au, av) / (1 + xi)).
+            F = round(face_scale * 2 * max(au, av) / (1 + xi)). Default 0.9: a cube face already
+            samples its edges up to 2x denser than its centre, and the image error against a 2x
+            supersampled render (face_scale 2) is set by TinyRenderer's un-antialiased texture
+            lookups, not by F -- measured in the lab with the arm at W = 200 (rms over the 191 deg
+            masks, after the 1 px pre-blur): 2.43 DN at 1.0, 2.16 at 0.9, 2.33 at 0.85, 2.51 at
+            0.8, 2.80 at 0.7 (image gradient rms 6.6 DN/px), for 49.6 / 41.8 / 38.3 / 35.0 / 28.8
+            ms per pair. 0.9 is the most faithful of these and 16 % cheaper than 1.0; 0.85 and
+            below fail the 1 px corner-geometry test (tests/test_renderer.py: 1.01-1.14 px).
     """
 
     renderer: str = "tiny"
@@ -141,7 +148,7 @@ class RenderSettings:
     near_m: float = 0.02
     far_m: float = 60.0
     render_fov_deg: float = 202.0
-    face_scale: float = 1.0
+    face_scale: float = 0.9
 
     def __post_init__(self):
         object.__setattr__(self, "light_direction", tuple(float(x) for x in self.light_direction))

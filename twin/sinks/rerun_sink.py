@@ -14,13 +14,23 @@ Entities:
     world/robot                                    the URDF (viewer's loader) + per-joint transforms
     events                                         violations and the outcome (TextLog)
 Timelines: ``iteration`` (sequence) and ``sim_time`` (duration, s).
+
+Writing happens on a background thread (``background=True``, the default): each hook copies what
+it needs and queues the logging, so JPEG encoding and Rerun's serialisation overlap the next
+acquisition instead of adding to the iteration. The queue is bounded (the loop waits if the writer
+falls behind); ``on_end`` drains it, so a finished or interrupted run's file is complete, and an
+error in the writer is raised there.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -47,7 +57,7 @@ class RerunSink(Sink):
         trajectory_every: re-log the trajectory strip every this many iterations.
     """
 
-    def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10):
+    def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10, background: bool = True):
         import rerun as rr
 
         self.rr = rr
@@ -63,6 +73,30 @@ class RerunSink(Sink):
         self._joints = None
         self._last_names = {}
         self._closed = False
+        self._error = None
+        self._queue = queue.Queue(maxsize=16) if background else None
+        if background:
+            self._thread = threading.Thread(target=self._work, name="rerun-sink", daemon=True)
+            self._thread.start()
+
+    # --- background writer --------------------------------------------------------------
+
+    def _work(self):
+        while True:
+            job = self._queue.get()
+            if job is None:
+                return
+            if self._error is None:
+                try:
+                    job()
+                except BaseException as exc:  # noqa: BLE001 - re-raised in on_end
+                    self._error = exc
+
+    def _submit(self, job):
+        if self._queue is None:
+            job()
+        else:
+            self._queue.put(job)
 
     # --- helpers -----------------------------------------------------------------------
 
@@ -73,16 +107,39 @@ class RerunSink(Sink):
         self.rec.log(entity, rr.TransformAxes3D(axis_length), static=static)
 
     def _image(self, entity, img, static=False):
-        rr = self.rr
-        self.rec.log(entity, rr.Image(_u8(img), color_model="L").compress(jpeg_quality=JPEG_QUALITY), static=static)
+        ok, buf = cv2.imencode(".jpg", _u8(img), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if not ok:
+            raise RuntimeError(f"JPEG encoding failed for {entity}")
+        self.rec.log(entity, self.rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"), static=static)
 
     # --- hooks -------------------------------------------------------------------------
 
     def on_start(self, info):
+        desired = [np.array(i, dtype=np.float32) for i in info.desired_images]
+        self._submit(lambda: self._start(info, desired))
+
+    def on_step(self, r):
+        r = replace(r, images=[np.array(i, copy=True) for i in r.images], margins=dict(r.margins))
+        self._submit(lambda: self._step(r))
+
+    def on_end(self, result):
+        if self._closed:
+            return
+        self._closed = True
+        self._submit(lambda: self._end(result))
+        if self._queue is not None:
+            self._queue.put(None)
+            self._thread.join()
+        if self._error is not None:
+            raise RuntimeError(f"recording {self.path}: {type(self._error).__name__}: {self._error}") from self._error
+
+    # --- logging (on the writer thread) ----------------------------------------------------
+
+    def _start(self, info, desired):
         rr = self.rr
         rec = self.rec
-        self.desired = [np.asarray(i, dtype=np.float32) for i in info.desired_images]
-        for lens, img in zip(LENS, info.desired_images):
+        self.desired = desired
+        for lens, img in zip(LENS, desired):
             self._image(f"images/{lens}/desired", img, static=True)
         rec.log("velocity", rr.SeriesLines(names=list(VEL_NAMES)), static=True)
         self._frame("world/desired", info.T_world_desired, static=True)
@@ -103,7 +160,7 @@ class RerunSink(Sink):
             except Exception as exc:  # noqa: BLE001 - the recording goes on without the model
                 rec.log("events", rr.TextLog(f"URDF not logged: {exc}", level="WARN"), static=True)
 
-    def on_step(self, r):
+    def _step(self, r):
         rr = self.rr
         rec = self.rec
         rec.set_time("iteration", sequence=int(r.iteration))
@@ -151,9 +208,7 @@ class RerunSink(Sink):
             p = np.asarray(r.T_world_rig)[:3, 3]
             rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[str(v.get("kind"))]))
 
-    def on_end(self, result):
-        if self._closed:
-            return
+    def _end(self, result):
         rr = self.rr
         rec = self.rec
         self.points.append(np.asarray(result.T_world_final)[:3, 3])
@@ -161,7 +216,6 @@ class RerunSink(Sink):
         rec.log("events", rr.TextLog(f"outcome {result.outcome}: {result.reason}", level="INFO"))
         rec.flush()
         rec.disconnect()
-        self._closed = True
 
 
 def quat_xyzw(R) -> np.ndarray:

@@ -72,13 +72,14 @@ def cli():
               help="sensor realism preset (default: the run file's; the real experiments use 'realistic')")
 @click.option("--render-workers", type=click.IntRange(0, 2), default=0, show_default=True,
               help="2: render the two lenses in two worker processes (same images, ~1.6x faster)")
-def replay(which, method, width, max_iter, out, no_record, preset, render_workers):
+@click.option("--seed", type=int, default=None, help="sensor-noise seed (default: the run file's, 0)")
+def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
     try:
         replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset,
-                    render_workers=render_workers)
+                    render_workers=render_workers, seed=seed)
     except input_errors() as exc:
         fail(str(exc))
 

@@ -91,7 +91,7 @@ def _run_all(specs_methods, out, record, render_workers=0):
     return summaries
 
 
-def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0):
+def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None):
     specs = [load_run(p) for p in resolve_runs(which)]
     todo = []
     for spec in specs:
@@ -99,7 +99,7 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None, r
         if max_iter is not None:
             loop["max_iterations"] = max_iter
         sensor = dict(spec.sensor, preset=preset) if preset else None
-        spec = spec.with_overrides(width=width, loop=loop, sensor=sensor)
+        spec = spec.with_overrides(width=width, loop=loop, sensor=sensor, seed=seed)
         methods = spec.methods if method == "all" else (method,)
         todo += [(spec, m) for m in methods]
     summaries = _run_all(todo, out, record, render_workers)

@@ -325,10 +325,12 @@ def test_settings_recorded_and_validated():
     s = RenderSettings()
     d = s.to_dict()
     json.dumps(d)
-    assert d["renderer"] == "tiny" and d["shadow"] is False and d["specular"] == 0.0
+    assert d["renderer"] == "tiny" and d["light"]["shadow"] is False and d["light"]["specular"] == 0.0
     assert RenderSettings.from_dict(d) == s
-    assert s.with_light(LightSettings(ambient=0.3)).ambient == 0.3
-    for bad in ({"renderer": "egl"}, {"near_m": 0.001}, {"render_fov_deg": 400.0}, {"ambient": -1.0}):
+    assert s.with_light(LightSettings(ambient=0.3)).light.ambient == 0.3
+    assert RenderSettings(light={"ambient": 0.3}).light == LightSettings(ambient=0.3)
+    for bad in ({"renderer": "egl"}, {"near_m": 0.001}, {"render_fov_deg": 400.0}, {"light": {"ambient": -1.0}},
+                {"light": 0.5}):
         with pytest.raises(ValueError):
             RenderSettings(**bad)
     with pytest.raises(ValueError):

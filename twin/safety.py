@@ -38,6 +38,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from twin.timing import median_ms
+
 VIOLATION_KINDS = ("joint_limit", "workspace", "self_collision", "collision")
 
 #: Links checked for self-collision by default (the lens frames carry no collision shape).
@@ -530,12 +532,7 @@ def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
         mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
 
         def med(f, k=max(20, int(n) // 2)):
-            ts = []
-            for _ in range(k):
-                t0 = _time.perf_counter()
-                f()
-                ts.append(_time.perf_counter() - t0)
-            return 1e3 * float(np.median(ts))
+            return median_ms(f, k, warmup=False)
 
         J = robot.jacobian()
         out["jacobian_ms"] = med(lambda: robot.jacobian())

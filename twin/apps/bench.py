@@ -13,15 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _median_ms(fn, n: int) -> float:
-    fn()  # warm-up
-    ts = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return 1000.0 * float(np.median(ts))
+from twin.timing import median_ms
 
 
 def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
@@ -42,7 +34,7 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
         for blur in (1.0, 0.0):
             feat = DHFeature(rig.cameras, rig.T_flange_camera, FeatureConfig(blur_sigma_px=blur), "dhpvs")
             servo = PhotometricServo(feat, imgs_star, ControlConfig())
-            row[f"blur{blur:g}_ms"] = round(_median_ms(lambda: servo.step(imgs), n), 3)
+            row[f"blur{blur:g}_ms"] = round(median_ms(lambda: servo.step(imgs), n), 3)
             row["n_pixels"] = feat.n_pixels
         out[str(W)] = row
     return out

@@ -61,8 +61,8 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
         except SceneError as exc:
             raise StartError(f"{spec.source}: scene '{spec.scene}': {exc}") from None
         try:  # geometry from the run file, the default light from the scene (per call: scene.light_at)
-            settings = RenderSettings(**{k: v for k, v in spec.render.items() if k not in light_keys})
-            settings = settings.with_light(scene.base_light)
+            settings = RenderSettings(**{k: v for k, v in spec.render.items() if k not in light_keys},
+                                      light=scene.base_light)
         except (TypeError, ValueError) as exc:
             raise StartError(f"{spec.source}: field 'render': {exc}") from None
         T_flange_lens = list(rig.T_flange_camera)

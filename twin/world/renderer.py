@@ -118,8 +118,8 @@ class RenderSettings:
 
     Attributes:
         renderer: 'tiny' (PyBullet ER_TINY_RENDERER, CPU, deterministic); the only one supported.
-        light_direction, light_color, ambient, diffuse, specular, shadow, light_distance: the
-            default light (used when ``render(light=None)``).
+        light: the default :class:`LightSettings` (used when ``render(light=None)``); a mapping
+            of its fields is accepted.
         near_m, far_m: clipping planes of every tile (near >= 5 mm; the camera body must stay
             behind the lens planes or nearer than near_m).
         render_fov_deg: full angle around the optical axis out to which the cube tiles are rendered
@@ -138,21 +138,17 @@ class RenderSettings:
     """
 
     renderer: str = "tiny"
-    light_direction: tuple = (0.35, 0.25, 0.9)
-    light_color: tuple = (1.0, 1.0, 1.0)
-    ambient: float = 0.6
-    diffuse: float = 0.5
-    specular: float = 0.0
-    shadow: bool = False
-    light_distance: float = 10.0
+    light: LightSettings = LightSettings()
     near_m: float = 0.02
     far_m: float = 60.0
     render_fov_deg: float = 202.0
     face_scale: float = 0.9
 
     def __post_init__(self):
-        object.__setattr__(self, "light_direction", tuple(float(x) for x in self.light_direction))
-        object.__setattr__(self, "light_color", tuple(float(x) for x in self.light_color))
+        if isinstance(self.light, dict):
+            object.__setattr__(self, "light", LightSettings(**self.light))
+        if not isinstance(self.light, LightSettings):
+            raise ValueError(f"light must be LightSettings or a mapping of its fields, got {self.light!r}")
         if self.renderer != "tiny":
             raise ValueError(f"renderer must be 'tiny' (ER_TINY_RENDERER), got {self.renderer!r}")
         if not 0.005 <= self.near_m < self.far_m:
@@ -161,24 +157,16 @@ class RenderSettings:
             raise ValueError(f"render_fov_deg must be in (0, 360), got {self.render_fov_deg}")
         if not 0.1 <= self.face_scale <= 8.0:
             raise ValueError(f"face_scale must be in [0.1, 8], got {self.face_scale}")
-        self.light  # validates the light fields
-
-    @property
-    def light(self) -> LightSettings:
-        return LightSettings(self.light_direction, self.light_color, self.ambient, self.diffuse, self.specular,
-                             self.shadow, self.light_distance)
 
     def with_light(self, light: LightSettings) -> "RenderSettings":
         """A copy whose default light is ``light``."""
         from dataclasses import replace
 
-        return replace(self, light_direction=light.direction, light_color=light.color, ambient=light.ambient,
-                       diffuse=light.diffuse, specular=light.specular, shadow=light.shadow,
-                       light_distance=light.distance)
+        return replace(self, light=light)
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["light_direction"], d["light_color"] = list(self.light_direction), list(self.light_color)
+        d["light"] = self.light.to_dict()
         d["pybullet_renderer"] = "ER_TINY_RENDERER"
         d["grey_weights"] = GREY_WEIGHTS.tolist()
         d["pybullet_version"] = p.getAPIVersion()

@@ -12,6 +12,8 @@ s by L v, so v = -lambda L^+ e decreases ||e||.
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -110,6 +112,7 @@ class ControlStep:
     e: np.ndarray  # (N,) photometric error s - s*
     cost: float  # ||e||^2
     cond: float  # cond(L_Theta)
+    timings_ms: dict = None  # {'feature_L': pre-blur, s, e, gradients and L_Theta; 'solve': normal equations, solve}
 
 
 class PhotometricServo:
@@ -140,6 +143,7 @@ class PhotometricServo:
         Raises:
             DegenerateInteraction: see :func:`solve_twist`.
         """
+        t0 = time.perf_counter()
         pre = self.feature.preprocess(images)
         s = self.feature.features(pre)
         e = s - self.s_star
@@ -150,6 +154,7 @@ class PhotometricServo:
         else:
             mean = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
             LT = self.feature.interaction_T(mean, ranges, out=self._LT_buf)
+        t1 = time.perf_counter()
         H = self._H_star if self.config.L_at == "desired" else None
         if H is None:
             H, g = normal_equations(LT, e)
@@ -157,4 +162,6 @@ class PhotometricServo:
             g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
         cond = condition_number(H)
         v = solve_twist(H, g, self.config, n_rows=e.size)
-        return ControlStep(v_rig=v, e=e, cost=float(np.dot(e.astype(np.float64), e)), cond=cond)
+        t2 = time.perf_counter()
+        return ControlStep(v_rig=v, e=e, cost=float(np.dot(e.astype(np.float64), e)), cond=cond,
+                           timings_ms={"feature_L": 1e3 * (t1 - t0), "solve": 1e3 * (t2 - t1)})

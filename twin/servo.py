@@ -249,6 +249,7 @@ def run_loop(
     stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations,
                    config.stall_motion_m, config.stall_motion_deg)
     totals = {"acquire": 0.0, "control": 0.0, "plant": 0.0, "sinks": 0.0}
+    sub = {}  # sub-stages in s: acquire/<k> from acquire.last_timings_ms, control/<k> from the ControlStep
     t0 = time.perf_counter()
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
     it = 0
@@ -263,6 +264,8 @@ def run_loop(
             ta = time.perf_counter()
             acq = acquire(it, time_s)
             tb = time.perf_counter()
+            for k, ms in (getattr(acquire, "last_timings_ms", None) or {}).items():
+                sub[f"acquire/{k}"] = sub.get(f"acquire/{k}", 0.0) + 1e-3 * ms
             images = [a.image for a in acq]
             err = error_dict(T, T_world_desired)
             degenerate = None
@@ -271,6 +274,8 @@ def run_loop(
                 v = saturate(cs.v_rig, config.max_linear_mps,
                              None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
                 cost, cond = cs.cost, cs.cond
+                for k, ms in (cs.timings_ms or {}).items():
+                    sub[f"control/{k}"] = sub.get(f"control/{k}", 0.0) + 1e-3 * ms
             except DegenerateInteraction as exc:
                 degenerate = str(exc)
                 v, cost, cond = np.zeros(6), float("nan"), float("inf")
@@ -327,7 +332,7 @@ def run_loop(
         result = RunResult(
             outcome=outcome, iterations=it, T_world_final=T_final, final_error=final, converged=cs_criterion(final),
             violation=violation, reason=reason, wall_time_s=time.perf_counter() - t0,
-            timings_ms={k: 1e3 * v / n for k, v in totals.items()},
+            timings_ms={k: 1e3 * v / n for k, v in {**totals, **sub}.items()},
         )
         for s in sinks:
             s.on_end(result)

@@ -5,6 +5,7 @@ Output directory per run: ``summary.json``, ``trace.npz``, ``images/`` and ``rec
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -79,7 +80,12 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
         raw_acquire = w["acquire"]
 
         def acquire(iteration, time_s):
-            return sensor.apply(raw_acquire(iteration, time_s), time_s=time_s)
+            t0 = time.perf_counter()
+            raw = raw_acquire(iteration, time_s)
+            t1 = time.perf_counter()
+            out = sensor.apply(raw, time_s=time_s)
+            acquire.last_timings_ms = {"render": 1e3 * (t1 - t0), "sensor": 1e3 * (time.perf_counter() - t1)}
+            return out
 
         feature = DHFeature(rig.cameras, rig.T_flange_camera, feature_cfg, method)
         servo = PhotometricServo(feature, desired_images, control_cfg)

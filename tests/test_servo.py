@@ -51,6 +51,9 @@ def test_converges_and_writes_summary(tmp_path):
         assert key in on_disk, key
     assert on_disk["initial_error"]["t_norm_mm"] == pytest.approx(1000 * np.linalg.norm([0.2, -0.15, 0.1]), rel=1e-6)
     assert set(on_disk["versions"]) >= {"numpy", "pybullet", "rerun-sdk"}
+    tm = on_disk["timings_ms"]  # the per-stage split (render, sensor, feature/L, solve, plant, recording)
+    assert all(tm[k] > 0 for k in ("acquire/render", "acquire/sensor", "control/feature_L", "control/solve", "plant"))
+    assert tm["control/feature_L"] + tm["control/solve"] <= tm["control"] * 1.05 + 0.05
     tr = np.load(tmp_path / "run" / "trace.npz")
     assert tr["T_world_rig"].shape == (s["iterations"], 4, 4)
     assert (tmp_path / "run" / "images" / "final.png").exists()

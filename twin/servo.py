@@ -274,7 +274,7 @@ def run_loop(
                 v = saturate(cs.v_rig, config.max_linear_mps,
                              None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
                 cost, cond = cs.cost, cs.cond
-                for k, ms in (cs.timings_ms or {}).items():
+                for k, ms in (getattr(cs, "timings_ms", None) or {}).items():
                     sub[f"control/{k}"] = sub.get(f"control/{k}", 0.0) + 1e-3 * ms
             except DegenerateInteraction as exc:
                 degenerate = str(exc)

@@ -437,9 +437,7 @@ def solve_start_configuration(robot, q_desired, t_m, thetau_deg, safety_config=N
         cands.sort(key=lambda qc: float(np.linalg.norm(qc - q_star)))
         first_violation = None
         for qc in cands:
-            robot.set_joint_positions(qc)
-            monitor.invalidate()
-            viol, _ = monitor.check(0, 0.0, full=True)
+            viol, _ = monitor.check_configuration(qc)
             if viol is None:
                 return qc
             first_violation = first_violation or viol

@@ -323,6 +323,13 @@ class SafetyMonitor:
             self._slack = -math.inf                                          # the scalar shortcut is stale
         return moved
 
+    def check_configuration(self, q):
+        """Full check of the robot at joint positions ``q`` (the robot is left there):
+        (violation or None, margins), with every cached distance forgotten first."""
+        self.robot.set_joint_positions(q)
+        self.invalidate()
+        return self.check(0, 0.0, full=True)
+
     def invalidate(self) -> None:
         """Forget every cached distance: the next check re-queries every pair."""
         self._obstacle_pose: dict = {}

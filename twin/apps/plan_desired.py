@@ -25,23 +25,33 @@ import numpy as np
 from twin.geometry import make_pose, pose_from_tu, se3_exp, se3_log
 
 
-def path_check(robot, monitor, q_star, T_world_desired, D, n=8):
-    """IK by continuation along the geodesic; returns (ok, min manipulability, min env distance, qs)."""
+def path_poses(T_world_desired, D, n=8) -> list:
+    """The n + 1 poses T_desired @ exp(k/n log D), k = 0..n, of the geodesic to the start."""
+    xi = se3_log(D)
+    return [T_world_desired @ se3_exp(xi * k / n) for k in range(n + 1)]
+
+
+def _reach(robot, monitor, T, q_seed):
+    """IK to T from q_seed and a full limit check there: (q, violation, margins), or None when
+    IK misses T by more than 1 mm / 0.05 deg."""
     from twin.plants import _newton_ik
 
-    xi = se3_log(D)
+    q, ep, er = _newton_ik(robot, T, q_seed, 60, 1e-4, 0.01)
+    if ep > 1e-3 or er > 0.05:
+        return None
+    viol, mg = monitor.check_configuration(q)
+    return q, viol, mg
+
+
+def path_check(robot, monitor, q_star, T_world_desired, D, n=8):
+    """IK by continuation along the geodesic; returns (ok, min manipulability, min env distance, qs)."""
     q = np.asarray(q_star, float)
     wmin, dmin, qs = np.inf, np.inf, []
-    for k in range(0, n + 1):
-        T = T_world_desired @ se3_exp(xi * k / n)
-        q, ep, er = _newton_ik(robot, T, q, 60, 1e-4, 0.01)
-        if ep > 1e-3 or er > 0.05:
+    for T in path_poses(T_world_desired, D, n):
+        reached = _reach(robot, monitor, T, q)
+        if reached is None or reached[1] is not None:
             return False, 0.0, 0.0, qs
-        robot.set_joint_positions(q)
-        monitor.invalidate()
-        viol, mg = monitor.check(0, 0.0, full=True)
-        if viol is not None:
-            return False, 0.0, 0.0, qs
+        q, _, mg = reached
         wmin = min(wmin, mg.get("manipulability", np.inf))
         dmin = min(dmin, mg.get("env_distance_m", np.inf), mg.get("self_distance_m", np.inf))
         qs.append(q.copy())
@@ -51,15 +61,12 @@ def path_check(robot, monitor, q_star, T_world_desired, D, n=8):
 def tube_fraction(robot, monitor, T_world_desired, D, qs, tube_m=0.25, tube_deg=15.0, n=8):
     """Fraction of the poses around the path points T_desired @ exp(k/n log D) -- shifted by
     +-tube_m along the world axes, and turned by +-tube_deg about the world axes through the rig
-    origin -- that IK reaches (from the path configuration) inside every limit."""
+    origin -- that IK reaches (from the path configuration) inside every limit (0 when the tube
+    is empty)."""
     from scipy.spatial.transform import Rotation
 
-    from twin.plants import _newton_ik
-
-    xi = se3_log(D)
     ok = total = 0
-    for k, q_path in enumerate(qs):
-        T = T_world_desired @ se3_exp(xi * k / n)
+    for T, q_path in zip(path_poses(T_world_desired, D, n), qs):
         shifted = []
         for axis in range(3):
             for sgn in (-1.0, 1.0):
@@ -73,13 +80,8 @@ def tube_fraction(robot, monitor, T_world_desired, D, qs, tube_m=0.25, tube_deg=
                     shifted.append(Ts)
         for Ts in shifted:
             total += 1
-            q, ep, er = _newton_ik(robot, Ts, q_path, 60, 1e-4, 0.01)
-            if ep > 1e-3 or er > 0.05:
-                continue
-            robot.set_joint_positions(q)
-            monitor.invalidate()
-            viol, _ = monitor.check(0, 0.0, full=True)
-            ok += viol is None
+            reached = _reach(robot, monitor, Ts, q_path)
+            ok += reached is not None and reached[1] is None
     return ok / max(total, 1)
 
 
@@ -128,7 +130,7 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
             base_score = min(wmin / 0.03, 1.0) + min(dmin / 0.15, 1.0)
             if best is not None and base_score + 1.0 <= best[0][0]:
                 continue  # cannot win even with the whole tube free: skip the tube's IK
-            tube = tube_fraction(robot, monitor, T_star, D, qs, tube_m, tube_deg) if (tube_m > 0 or tube_deg > 0) else 0.0
+            tube = tube_fraction(robot, monitor, T_star, D, qs, tube_m, tube_deg)
             score = (base_score + tube, wmin, dmin, tube)
             if best is None or score > best[0]:
                 best = (score, q_star.copy())
@@ -149,8 +151,7 @@ def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
     from twin.runfile import load_run
 
     spec = load_run(run_file)
-    scene = "lab" if spec.scene == "lab_people" else spec.scene
-    res = find_desired_configuration(scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples, tube_m,
+    res = find_desired_configuration(spec.scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples, tube_m,
                                      tube_deg)
     if res is None:
         raise click.ClickException(f"{run_file}: no feasible desired configuration in {samples} samples")

@@ -13,7 +13,6 @@ s by L v, so v = -lambda L^+ e decreases ||e||.
 from __future__ import annotations
 
 import time
-
 from dataclasses import asdict, dataclass
 
 import numpy as np

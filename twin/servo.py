@@ -264,8 +264,7 @@ def run_loop(
             ta = time.perf_counter()
             acq = acquire(it, time_s)
             tb = time.perf_counter()
-            for k, ms in (getattr(acquire, "last_timings_ms", None) or {}).items():
-                sub[f"acquire/{k}"] = sub.get(f"acquire/{k}", 0.0) + 1e-3 * ms
+            _add_sub_stages(sub, "acquire", getattr(acquire, "last_timings_ms", None))
             images = [a.image for a in acq]
             err = error_dict(T, T_world_desired)
             degenerate = None
@@ -274,8 +273,7 @@ def run_loop(
                 v = saturate(cs.v_rig, config.max_linear_mps,
                              None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
                 cost, cond = cs.cost, cs.cond
-                for k, ms in (getattr(cs, "timings_ms", None) or {}).items():
-                    sub[f"control/{k}"] = sub.get(f"control/{k}", 0.0) + 1e-3 * ms
+                _add_sub_stages(sub, "control", getattr(cs, "timings_ms", None))
             except DegenerateInteraction as exc:
                 degenerate = str(exc)
                 v, cost, cond = np.zeros(6), float("nan"), float("inf")
@@ -337,6 +335,13 @@ def run_loop(
         for s in sinks:
             s.on_end(result)
     return result
+
+
+def _add_sub_stages(totals_s: dict, stage: str, timings_ms) -> None:
+    """Accumulate an optional {name: ms} of one iteration into totals_s['<stage>/<name>'] (s)."""
+    for k, ms in (timings_ms or {}).items():
+        key = f"{stage}/{k}"
+        totals_s[key] = totals_s.get(key, 0.0) + 1e-3 * ms
 
 
 def _tolist(q):

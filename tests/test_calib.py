@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.helpers import mutate
 from twin.calib import CalibrationError, default_calib_path, load_rig
 
 
@@ -36,17 +37,6 @@ def test_width_rescales(tmp_path):
     rig = load_rig(width=200)
     assert rig.cameras[1].width == 200 and rig.cameras[1].au == pytest.approx(922.516889 * 200 / 1152)
 
-
-def mutate(doc, path, value):
-    d = copy.deepcopy(doc)
-    node = d
-    for k in path[:-1]:
-        node = node[k]
-    if value is KeyError:
-        del node[path[-1]]
-    else:
-        node[path[-1]] = value
-    return d
 
 
 BAD = [

@@ -1,10 +1,9 @@
 """Run files: every shipped file parses; malformed ones are refused naming file, field, expectation."""
 
-import copy
-
 import pytest
 import yaml
 
+from tests.helpers import mutate
 from twin.runfile import RunFileError, load_run, runs_dir
 
 REAL = sorted((runs_dir() / "real").glob("exp*.yaml"))
@@ -44,14 +43,7 @@ BAD = [
 
 @pytest.mark.parametrize("path,value,pattern", BAD, ids=[".".join(b[0]) for b in BAD])
 def test_malformed_run_file(tmp_path, doc, path, value, pattern):
-    d = copy.deepcopy(doc)
-    node = d
-    for k in path[:-1]:
-        node = node[k]
-    if value is None:
-        del node[path[-1]]
-    else:
-        node[path[-1]] = value
+    d = mutate(doc, path, value, delete=None)
     p = tmp_path / "bad.yaml"
     p.write_text(yaml.safe_dump(d))
     with pytest.raises(RunFileError, match=pattern) as ei:

@@ -23,3 +23,19 @@ def test_tube_fraction_sees_the_reach_limit(robot):
     # the rotational part counts on its own
     assert tube_fraction(robot, monitor, T_star, D, qs, tube_m=0.0, tube_deg=3.0, n=4) == 1.0
     assert np.isfinite(wmin)
+
+
+def test_plan_desired_command_refuses_bad_input(tmp_path):
+    """Bad input: exit code 2 and one line naming the file and the field, no traceback."""
+    from click.testing import CliRunner
+
+    from twin.cli import cli
+
+    runner = CliRunner()
+    res = runner.invoke(cli, ["plan-desired", str(tmp_path / "missing.yaml")])
+    assert res.exit_code == 2 and "missing.yaml: cannot read run file" in res.output
+    free = tmp_path / "free.yaml"
+    free.write_text("experiment: x\nscene: {name: analytic}\nplant: {kind: free, desired_pose: {t_m: [0, 0, 1.4], thetau_deg: [180, 0, 0]}}\n"
+                    "displacement: {t_m: [0.1, 0, 0], thetau_deg: [0, 0, 5]}\n")
+    res = runner.invoke(cli, ["plan-desired", str(free)])
+    assert res.exit_code == 2 and "free.yaml: field 'plant.kind'" in res.output and "Traceback" not in res.output

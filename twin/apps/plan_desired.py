@@ -148,13 +148,20 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
 @click.option("--tube-deg", "tube_deg", default=15.0, show_default=True, help="tube half-angle around the path (deg); 0: off")
 def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
     """Print a desired arm configuration q* (deg) for RUN_FILE's scene and displacement."""
+    from twin.cli import fail, input_errors
     from twin.runfile import load_run
+    from twin.world.scenes import SceneError
 
-    spec = load_run(run_file)
-    res = find_desired_configuration(spec.scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples, tube_m,
-                                     tube_deg)
+    try:
+        spec = load_run(run_file)
+        if spec.plant.kind != "arm":
+            fail(f"{run_file}: field 'plant.kind': q* is planned for the arm, got {spec.plant.kind!r}")
+        res = find_desired_configuration(spec.scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples,
+                                         tube_m, tube_deg)
+    except (*input_errors(), SceneError) as exc:
+        fail(str(exc))
     if res is None:
-        raise click.ClickException(f"{run_file}: no feasible desired configuration in {samples} samples")
+        fail(f"{run_file}: no feasible desired configuration in {samples} samples")
     click.echo(f"desired_joints_deg: {np.round(np.degrees(res['q_star_rad']), 1).tolist()}   "
                f"# min manipulability {res['min_manipulability']:.3f}, min distance {res['min_distance_m']:.3f} m, "
                f"tube {res['tube_fraction']:.2f}")

@@ -14,11 +14,11 @@ def rng():
 @pytest.fixture(scope="module")
 def client():
     """A PyBullet DIRECT client per test module."""
-    import pybullet as p
+    from twin.world.client import connect_direct, disconnect
 
-    cid = p.connect(p.DIRECT)
+    cid = connect_direct()
     yield cid
-    p.disconnect(physicsClientId=cid)
+    disconnect(cid)
 
 
 @pytest.fixture(scope="module")

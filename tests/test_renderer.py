@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from twin.calib import load_rig
 from twin.geometry import make_pose, pose_from_tu
 from twin.world.renderer import (
+    _view_matrix,
     DHRenderer,
     LightSettings,
     ParallelDHRenderer,
@@ -20,6 +21,7 @@ from twin.world.renderer import (
     lens_pose_list,
     plan_lens,
 )
+from twin.world.client import camera_image, connect_direct, disconnect
 from twin.world.scenes import add_textured_body, build_scene
 
 W = 160
@@ -38,9 +40,9 @@ def _robot_available():
 
 @pytest.fixture()
 def client():
-    cid = p.connect(p.DIRECT)
+    cid = connect_direct()
     yield cid
-    p.disconnect(cid)
+    disconnect(cid)
 
 
 def _lens_pose(R=(20.0, -30.0, 10.0), t=(0.1, 0.2, 1.0)):
@@ -345,7 +347,7 @@ def test_mask_and_plan():
         assert len(plan.tiles) == 5  # front + four partial side faces
         assert plan.pixels < 4.1 * plan.face_px**2
         # the validity mask is the camera's mask (content everywhere inside it)
-    cid = p.connect(p.DIRECT)
+    cid = connect_direct()
     try:
         r = DHRenderer(cid, rig.cameras)
         out = r.render([np.eye(4), np.eye(4)])
@@ -370,7 +372,9 @@ def _render_lab(args):
     from twin.world.renderer import DHRenderer as _R
     from twin.world.scenes import build_scene as _build
 
-    cid = pb.connect(pb.DIRECT)
+    from twin.world.client import connect_direct as _connect
+
+    cid = _connect()
     try:
         sc = _build(cid, "lab_people", seed=0)
         sc.set_time(time_s)
@@ -430,6 +434,65 @@ def test_parallel_workers_bit_identical_to_single_process(client):
                 assert np.array_equal(x.mask, y.mask)
         assert all(s["renders"] == 2 for s in par.worker_stats())
     assert par._closed and not any(pr.is_alive() for pr in par._procs)
+
+
+# A state of a real run (exp5 desired pose in the lab without people, 1-process DHPVS, ideal sensor,
+# W = 160, iteration 220) at which TinyRenderer renders lens 0's second tile as one of two images
+# depending on the calls before it: where 1-process and 2-worker runs parted before history_guard.
+_HISTORY_Q = [1.6407067238088975, -0.07462925970979016, 1.758507742406682, -0.19495489448958053,
+              1.7452772673184964, 2.7425945662018973]
+_HISTORY_T_WORLD_RIG = [[-0.410180334198426, 0.8874194314883326, 0.21033032604404045, -0.3472919728674036],
+                        [0.848853765910787, 0.45581179949941, -0.2677366010395005, 0.3001341823008978],
+                        [-0.33346570668652376, 0.06871940085619442, -0.9402543626115346, 1.2052781154698982],
+                        [0.0, 0.0, 0.0, 1.0]]
+
+
+@pytest.mark.skipif(not _robot_available(), reason="needs the A0509 model")
+def test_history_guard_makes_images_independent_of_earlier_calls(client):
+    from twin.world.robot import A0509
+
+    rig = load_rig(width=160)
+    sc = build_scene(client, "lab", seed=0)
+    robot = A0509.load(client, T_world_base=sc.T_world_base)
+    robot.set_joint_positions(np.asarray(_HISTORY_Q))
+    T = [np.asarray(_HISTORY_T_WORLD_RIG) @ Tf for Tf in rig.T_flange_camera]
+    light = sc.base_light
+    kw = light.pybullet_kwargs()
+    guarded = DHRenderer(client, rig.cameras, RenderSettings(light=light))
+    raw = DHRenderer(client, rig.cameras, RenderSettings(light=light, history_guard=False))
+    tile = raw.plans[0].tiles[1]
+
+    def tile_call():
+        return np.asarray(camera_image(client, tile.width, tile.height, _view_matrix(T[0], tile.R_lens_eye),
+                                       tile.proj, kw)[2]).tobytes()
+
+    # the renderer defect itself: identical calls in a row alternate between two images
+    raw_out = [tile_call() for _ in range(4)]
+    if len(set(raw_out)) == 1:
+        pytest.skip("this state no longer triggers TinyRenderer's call-parity dependence (scene, plan or PyBullet "
+                    "changed): find a new one by rendering each tile of a run's states twice in a row")
+    assert raw_out[0] == raw_out[2] != raw_out[1] == raw_out[3]
+    # a call in another client does not change it; any even number of calls in between does not either
+    other = connect_direct()
+    try:
+        first = tile_call()
+        camera_image(other, 8, 8, _view_matrix(T[0], tile.R_lens_eye), tile.proj, kw)
+        assert tile_call() != first
+    finally:
+        disconnect(other)
+    # guarded renders of lens 0 after histories of odd and even lengths: one image
+    seen = {True: set(), False: set()}
+    for renderer in (guarded, raw):
+        for history in ([], [0], [1], [0, 0], [1, 0, 1], ["tile"], ["tile", "tile", 1], ["tile", "tile", "tile"]):
+            for h in history:
+                if h == "tile":
+                    tile_call()
+                else:
+                    raw.render_lens(h, T[h], light)
+            seen[renderer is guarded].add(renderer.render_lens(0, T[0], light).image.tobytes())
+    assert len(seen[True]) == 1
+    assert len(seen[False]) == 2  # without the guard the same state renders two ways
+    assert 0 < guarded.stats["guard_calls"] <= guarded.stats["renders"]
 
 
 # --------------------------------------------------------------------------------------------

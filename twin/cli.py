@@ -71,7 +71,7 @@ def cli():
 @click.option("--preset", type=click.Choice(["ideal", "realistic"]), default=None,
               help="sensor realism preset (default: the run file's; the real experiments use 'realistic')")
 @click.option("--render-workers", type=click.IntRange(0, 2), default=0, show_default=True,
-              help="2: render the two lenses in two worker processes (~1.6x faster; long arm runs may diverge from 1-process ones, see README)")
+              help="2: render the two lenses in two worker processes (~1.6x faster; the same trajectory as one process)")
 @click.option("--seed", type=int, default=None, help="sensor-noise seed (default: the run file's, 0)")
 def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""

@@ -60,8 +60,8 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
             progress: bool | None = None, render_workers: int = 0) -> dict:
     """Run ``method`` of ``spec``; returns the summary dict (also written to out_dir/summary.json).
 
-    ``render_workers=2`` renders the two lenses in two worker processes: the same images for the
-    same state (tested), but long arm runs can diverge from the 1-process run (README, "Commands")."""
+    ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
+    process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`)."""
     out_dir = Path(out_dir)
     rig = load_rig(spec.calib, width=spec.width)
     feature_cfg = FeatureConfig(**spec.feature)

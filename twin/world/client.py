@@ -6,20 +6,40 @@ from __future__ import annotations
 import pybullet as p
 
 
+#: getCameraImage calls made in each open client through :func:`camera_image` (TinyRenderer's
+#: output can depend on the parity of that count: see :mod:`twin.world.renderer`).
+_CAMERA_CALLS: dict[int, int] = {}
+
+
 def connect_direct() -> int:
-    """A new headless (DIRECT) PyBullet client id."""
+    """A new headless (DIRECT) PyBullet client id (its camera call count starts at 0)."""
     cid = p.connect(p.DIRECT)
     if cid < 0:
         raise RuntimeError("could not open a PyBullet DIRECT client")
+    _CAMERA_CALLS[cid] = 0
     return cid
 
 
 def disconnect(client_id: int) -> None:
     """Close a client (no error if it is already closed)."""
+    _CAMERA_CALLS.pop(client_id, None)
     try:
         p.disconnect(physicsClientId=client_id)
     except p.error:
         pass
+
+
+def camera_calls(client_id: int) -> int:
+    """How many getCameraImage calls :func:`camera_image` made in this client since it was opened
+    by :func:`connect_direct` (or since the first call, for a client opened otherwise)."""
+    return _CAMERA_CALLS.get(client_id, 0)
+
+
+def camera_image(client_id: int, width: int, height: int, view: list, proj: list, light_kwargs: dict):
+    """One TinyRenderer ``getCameraImage`` call (no segmentation mask), counted per client."""
+    _CAMERA_CALLS[client_id] = _CAMERA_CALLS.get(client_id, 0) + 1
+    return p.getCameraImage(width, height, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
+                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client_id, **light_kwargs)
 
 
 def add_box_obstacle(client_id: int, half_extents, position) -> int:

@@ -16,9 +16,18 @@ Facts this relies on (``facts/toolchain.md`` and the TinyRenderer sources):
   is view-independent, so a static scene keeps its brightness when the camera moves, and cube
   faces join without seams. Light settings persist inside a client: every call passes them all.
 * The depth buffer is the OpenGL one, d = (1/n - 1/z) / (1/n - 1/f), z along the tile's axis.
+* TinyRenderer's output is not always a pure function of its inputs: it also depends on the parity
+  of the number of getCameraImage calls made before in the same client (measured: identical calls
+  in a row alternate between two images; a call in another client changes nothing; a pair of calls
+  in between changes nothing). It shows rarely: in 3 of 4,460 (state, tile) renders of a
+  446-iteration exp5 run in the lab, as 1 px differing by 1 DN -- enough to make a 1-process run
+  and a 2-worker run part after 220 iterations. ``history_guard`` (default on) pins the parity:
+  every lens render starts at an even count of calls in its client (a 1 x 1 call that sees
+  nothing when the count is odd, ~0.5 ms, about once per lens), so tile k of a lens is always
+  rendered at parity k mod 2. The count is kept by :func:`twin.world.client.camera_image`, which
+  every call here goes through; a client must be opened with
+  :func:`twin.world.client.connect_direct` (count 0) and get no other getCameraImage calls.
 
-Grey levels: ITU-R BT.601 luma weights :data:`GREY_WEIGHTS` applied to R, G, B in float32 (no
-gamma handling), 0-255.
 """
 
 from __future__ import annotations
@@ -32,6 +41,8 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 import pybullet as p
+
+from twin.world.client import camera_calls, camera_image, connect_direct, disconnect
 
 #: ITU-R BT.601 luma weights for R, G, B.
 GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)
@@ -135,6 +146,9 @@ class RenderSettings:
             0.8, 2.80 at 0.7 (image gradient rms 6.6 DN/px), for 49.6 / 41.8 / 38.3 / 35.0 / 28.8
             ms per pair. 0.9 is the most faithful of these and 16 % cheaper than 1.0; 0.85 and
             below fail the 1 px corner-geometry test (tests/test_renderer.py: 1.01-1.14 px).
+        history_guard: start every lens render at an even count of camera calls in the client,
+            so that an image depends only on the state and not on the calls made before it
+            (module doc). Off only to measure the effect.
     """
 
     renderer: str = "tiny"
@@ -143,6 +157,7 @@ class RenderSettings:
     far_m: float = 60.0
     render_fov_deg: float = 202.0
     face_scale: float = 0.9
+    history_guard: bool = True
 
     def __post_init__(self):
         if isinstance(self.light, dict):
@@ -157,6 +172,8 @@ class RenderSettings:
             raise ValueError(f"render_fov_deg must be in (0, 360), got {self.render_fov_deg}")
         if not 0.1 <= self.face_scale <= 8.0:
             raise ValueError(f"face_scale must be in [0.1, 8], got {self.face_scale}")
+        if not isinstance(self.history_guard, bool):
+            raise ValueError(f"history_guard must be true or false, got {self.history_guard!r}")
 
     def with_light(self, light: LightSettings) -> "RenderSettings":
         """A copy whose default light is ``light``."""
@@ -364,6 +381,10 @@ def plan_lens(camera, settings: RenderSettings, overhead_px: float = CALL_OVERHE
 # --------------------------------------------------------------------------------------------
 
 
+#: View of the history guard's call: 500 m below the floor looking down, every surface behind it.
+_GUARD_VIEW = p.computeViewMatrix([0.0, 0.0, -500.0], [0.0, 0.0, -600.0], [0.0, 1.0, 0.0])
+
+
 def _view_matrix(T_world_lens: np.ndarray, R_lens_eye: np.ndarray) -> list:
     R_world_eye = T_world_lens[:3, :3] @ R_lens_eye
     V = np.eye(4)
@@ -381,7 +402,7 @@ class DHRenderer:
         settings: :class:`RenderSettings`.
 
     Attributes:
-        stats: cumulative timing, ``{'calls', 'renders', 't_total_s', 't_getcam_s', 'pixels'}``.
+        stats: cumulative timing, ``{'calls', 'guard_calls', 'renders', 't_total_s', 't_getcam_s', 'pixels'}``.
     """
 
     def __init__(self, client_id: int, cameras, settings: RenderSettings | None = None):
@@ -402,7 +423,7 @@ class DHRenderer:
         self.reset_stats()
 
     def reset_stats(self) -> None:
-        self.stats = {"calls": 0, "renders": 0, "t_total_s": 0.0, "t_getcam_s": 0.0, "pixels": 0}
+        self.stats = {"calls": 0, "guard_calls": 0, "renders": 0, "t_total_s": 0.0, "t_getcam_s": 0.0, "pixels": 0}
 
     def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False) -> list:
         """Render every lens at its pose.
@@ -430,13 +451,16 @@ class DHRenderer:
         n, f = self.settings.near_m, self.settings.far_m
         t_gc = 0.0
         cid = self.client_id
+        pads = 0
+        if self.settings.history_guard and camera_calls(cid) % 2:
+            t0 = time.perf_counter()
+            camera_image(cid, 1, 1, _GUARD_VIEW, plan.tiles[0].proj, kw)
+            t_gc += time.perf_counter() - t0
+            pads = 1
         for tile in plan.tiles:
             view = _view_matrix(T, tile.R_lens_eye)
             t0 = time.perf_counter()
-            _, _, rgba, depth, _ = p.getCameraImage(
-                tile.width, tile.height, viewMatrix=view, projectionMatrix=tile.proj,
-                renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=cid, **kw,
-            )
+            _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
             t_gc += time.perf_counter() - t0
             rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
             sl = atlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
@@ -455,7 +479,8 @@ class DHRenderer:
             rng[~plan.content] = np.nan
         st = self.stats
         st["renders"] += 1
-        st["calls"] += len(plan.tiles)
+        st["calls"] += len(plan.tiles) + pads
+        st["guard_calls"] += pads
         st["pixels"] += plan.pixels
         st["t_getcam_s"] += t_gc
         st["t_total_s"] += time.perf_counter() - t_start
@@ -483,7 +508,7 @@ def _worker_main(conn, spec: dict) -> None:  # pragma: no cover - runs in a chil
         cv2.setNumThreads(1)
         from twin.world.scenes import build_scene
 
-        cid = p.connect(p.DIRECT)
+        cid = connect_direct()
         name, seed, overrides = spec["scene"]
         scene = build_scene(cid, name, seed=seed, **(overrides or {}))
         robot = None
@@ -508,7 +533,7 @@ def _worker_main(conn, spec: dict) -> None:  # pragma: no cover - runs in a chil
                 scene.set_time(t_s)
             li = renderer.render([T], light, with_range)[0]
             conn.send(("image", li.image, li.range_m))
-        p.disconnect(cid)
+        disconnect(cid)
     except Exception:
         try:
             conn.send(("error", traceback.format_exc()))
@@ -708,7 +733,7 @@ def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: 
 
     settings = settings if settings is not None else RenderSettings()
     load_start = os.getloadavg()
-    cid = p.connect(p.DIRECT)
+    cid = connect_direct()
     try:
         sc = build_scene(cid, scene, seed=seed, **(overrides or {}))
         arm = None
@@ -770,7 +795,7 @@ def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: 
                 "cpu_count": os.cpu_count(), "loadavg_start": list(load_start), "loadavg_end": list(os.getloadavg()),
                 "settings": settings.to_dict(), "results": results}
     finally:
-        p.disconnect(cid)
+        disconnect(cid)
 
 
 def lens_pose_list(robot) -> list:

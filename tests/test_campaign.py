@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.helpers import assert_refuses_unreadable_and_invalid_yaml
 from twin.apps.campaign import CampaignError, config_hash, expand, load_campaign, parse_campaign, run_campaign
 from twin.apps.table import build_table
 from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
@@ -108,12 +109,7 @@ def test_config_errors_name_file_and_field(tmp_path, edit, field):
 
 
 def test_unreadable_and_impossible_files(tmp_path):
-    with pytest.raises(CampaignError, match="cannot read"):
-        load_campaign(tmp_path / "missing.yaml")
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("campaign: [unclosed\n")
-    with pytest.raises(CampaignError, match="not valid YAML"):
-        load_campaign(bad)
+    assert_refuses_unreadable_and_invalid_yaml(load_campaign, CampaignError, tmp_path, "campaign: [unclosed\n")
     doc = copy.deepcopy(DOC)
     doc["poses"]["clearance_m"] = 5.0  # nothing in a 6 x 5 x 3 m room is 5 m from every wall
     doc["poses"]["max_tries"] = 50

@@ -3,7 +3,7 @@
 import pytest
 import yaml
 
-from tests.helpers import mutate
+from tests.helpers import assert_refuses_unreadable_and_invalid_yaml, mutate
 from twin.runfile import RunFileError, load_run, runs_dir
 
 REAL = sorted((runs_dir() / "real").glob("exp*.yaml"))
@@ -52,9 +52,4 @@ def test_malformed_run_file(tmp_path, doc, path, value, pattern):
 
 
 def test_unreadable_and_not_yaml(tmp_path):
-    with pytest.raises(RunFileError, match="cannot read"):
-        load_run(tmp_path / "missing.yaml")
-    p = tmp_path / "x.yaml"
-    p.write_text("experiment: [")
-    with pytest.raises(RunFileError, match="not valid YAML"):
-        load_run(p)
+    assert_refuses_unreadable_and_invalid_yaml(load_run, RunFileError, tmp_path, "experiment: [")

@@ -73,13 +73,16 @@ def cli():
 @click.option("--render-workers", type=click.IntRange(0, 2), default=0, show_default=True,
               help="2: render the two lenses in two worker processes (~1.6x faster; the same trajectory as one process)")
 @click.option("--seed", type=int, default=None, help="sensor-noise seed (default: the run file's, 0)")
-def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed):
+@click.option("--renderer", type=click.Choice(["tiny", "gl"]), default=None,
+              help="tiny: PyBullet's TinyRenderer (default); gl: the same world drawn with OpenGL, ~3x faster, "
+                   "the same images but at a few edge pixels (needs pip install 'twin[gl]' and EGL)")
+def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
     try:
         replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset,
-                    render_workers=render_workers, seed=seed)
+                    render_workers=render_workers, seed=seed, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))
 
@@ -97,13 +100,16 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", default="out/servo", show_default=True, type=click.Path(file_okay=False))
 @click.option("--no-record", is_flag=True)
-def servo(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out, no_record):
+@click.option("--renderer", type=click.Choice(["tiny", "gl"]), default="tiny", show_default=True,
+              help="see 'twin replay --help'")
+def servo(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out, no_record,
+          renderer):
     """One servo run from a displacement (start rig frame in the desired rig frame)."""
     from twin.apps.replay import servo_main
 
     try:
         servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,
-                   record=not no_record)
+                   record=not no_record, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))
 
@@ -112,7 +118,9 @@ def servo(displacement, plant, scene, desired_joints, desired_pose, method, widt
 @click.option("--out", default="bench-out/bench.json", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--section", "sections", multiple=True, help="sections to run (default all)")
 @click.option("--quick", is_flag=True, help="few repetitions (smoke test)")
-def bench(out, sections, quick):
+@click.option("--renderer", "renderers", multiple=True, type=click.Choice(["tiny", "gl"]),
+              help="renderers to measure in the render and replay sections (default: tiny, and gl where available)")
+def bench(out, sections, quick, renderers):
     """Measure the twin's speeds and write a JSON results file."""
     import json
     from pathlib import Path
@@ -123,7 +131,7 @@ def bench(out, sections, quick):
     for s in sections:
         if s not in SECTIONS:
             fail(f"--section: expected one of {', '.join(SECTIONS)}, got {s!r}")
-    res = run_bench(sections, Path(out), quick=quick)
+    res = run_bench(sections, Path(out), quick=quick, renderers=renderers or None)
     click.echo(json.dumps(res, indent=2))
     click.echo(f"wrote {out}")
 

@@ -245,7 +245,8 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
 
     render = doc.get("render", {}) or {}
     _keys(path, "render", render, (), ("light_direction", "light_color", "ambient", "diffuse", "specular", "shadow",
-                                       "near_m", "far_m", "render_fov_deg", "face_scale"))
+                                       "near_m", "far_m", "render_fov_deg", "face_scale", "renderer",
+                                       "history_guard"))
     safety = doc.get("safety", {}) or {}
     if not isinstance(safety, dict):
         raise _err(path, "safety", "expected a mapping")

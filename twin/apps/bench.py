@@ -40,11 +40,17 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
     return out
 
 
-def bench_render_section(n: int = 30) -> dict:
-    """DH pair rates of the renderer (one process and two workers), W = 200 / 300 / 400."""
-    from twin.world.renderer import bench_render
+def bench_render_section(n: int = 30, renderers=("tiny",)) -> dict:
+    """DH pair rates of the renderer (one process and two workers), W = 200 / 300 / 400. The
+    TinyRenderer figures at the top level; ``by_renderer[r]`` for every renderer measured."""
+    from twin.world.renderer import RenderSettings, bench_render
 
-    return bench_render(widths=(200, 300, 400), n=n)
+    out = {}
+    for r in renderers:
+        out[r] = bench_render(widths=(200, 300, 400), n=n, settings=RenderSettings(renderer=r))
+    top = dict(out.get("tiny") or next(iter(out.values())))
+    top["by_renderer"] = {r: v["results"] for r, v in out.items()}
+    return top
 
 
 def bench_arm_frame(n: int = 200) -> dict:
@@ -54,24 +60,27 @@ def bench_arm_frame(n: int = 200) -> dict:
     return bench_control_frame(n=n)
 
 
-def bench_replay(n: int = 300, width: int = 200, workers=(0, 2)) -> dict:
+def bench_replay(n: int = 300, width: int = 200, workers=(0, 2), renderers=("tiny",)) -> dict:
     """Iterations per second of a replay (real experiment 1, DHPVS, with recording) and the
-    per-stage split, in one process and with two render workers."""
+    per-stage split, in one process and with two render workers, per renderer (``workers_<w>``
+    for TinyRenderer, ``<renderer>/workers_<w>`` for the others)."""
     import tempfile
 
     from twin.apps.run import execute
     from twin.runfile import load_run, runs_dir
 
     out = {}
-    spec = load_run(runs_dir() / "real" / "exp1.yaml")
-    loop = dict(spec.loop, max_iterations=int(n), stall_window=int(n))  # no early stop: a fixed count
-    spec = spec.with_overrides(width=width, loop=loop)
-    for w in workers:
-        with tempfile.TemporaryDirectory() as d:
-            s = execute(spec, "dhpvs", d, record=True, progress=False, render_workers=w)
-        out[f"workers_{w}"] = {"iterations": s["iterations"], "wall_time_s": round(s["wall_time_s"], 2),
-                               "iterations_per_s": round(s["iterations_per_s"], 1),
-                               "stage_ms": {k: round(v, 2) for k, v in s["timings_ms"].items()}}
+    base = load_run(runs_dir() / "real" / "exp1.yaml")
+    loop = dict(base.loop, max_iterations=int(n), stall_window=int(n))  # no early stop: a fixed count
+    for r in renderers:
+        spec = base.with_overrides(width=width, loop=loop, render=dict(base.render, renderer=r))
+        for w in workers:
+            with tempfile.TemporaryDirectory() as d:
+                s = execute(spec, "dhpvs", d, record=True, progress=False, render_workers=w)
+            key = f"workers_{w}" if r == "tiny" else f"{r}/workers_{w}"
+            out[key] = {"iterations": s["iterations"], "wall_time_s": round(s["wall_time_s"], 2),
+                        "iterations_per_s": round(s["iterations_per_s"], 1),
+                        "stage_ms": {k: round(v, 2) for k, v in s["timings_ms"].items()}}
     return out
 
 
@@ -79,8 +88,13 @@ SECTIONS = {"control": bench_control_law, "render": bench_render_section, "arm":
             "replay": bench_replay}
 
 
-def run_bench(sections, out_path: Path, quick: bool = False) -> dict:
-    """Run the named sections and write ``out_path`` (JSON)."""
+def run_bench(sections, out_path: Path, quick: bool = False, renderers=None) -> dict:
+    """Run the named sections and write ``out_path`` (JSON). ``renderers``: for the render and
+    replay sections (default: 'tiny', and 'gl' where an OpenGL context can be made)."""
+    if renderers is None:
+        from twin.world.gl_renderer import gl_available
+
+        renderers = ("tiny", "gl") if gl_available() else ("tiny",)
     results = {
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
                     "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")},
@@ -88,7 +102,8 @@ def run_bench(sections, out_path: Path, quick: bool = False) -> dict:
     }
     for name in sections:
         fn = SECTIONS[name]
-        results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5)) if quick else fn()
+        kw = {"renderers": tuple(renderers)} if name in ("render", "replay") else {}
+        results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5), **kw) if quick else fn(**kw)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(results, indent=2))
     return results

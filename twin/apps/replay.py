@@ -91,7 +91,8 @@ def _run_all(specs_methods, out, record, render_workers=0):
     return summaries
 
 
-def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None):
+def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None,
+                renderer=None):
     specs = [load_run(p) for p in resolve_runs(which)]
     todo = []
     for spec in specs:
@@ -99,7 +100,8 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None, r
         if max_iter is not None:
             loop["max_iterations"] = max_iter
         sensor = dict(spec.sensor, preset=preset) if preset else None
-        spec = spec.with_overrides(width=width, loop=loop, sensor=sensor, seed=seed)
+        render = dict(spec.render, renderer=renderer) if renderer else None
+        spec = spec.with_overrides(width=width, loop=loop, sensor=sensor, seed=seed, render=render)
         methods = spec.methods if method == "all" else (method,)
         todo += [(spec, m) for m in methods]
     summaries = _run_all(todo, out, record, render_workers)
@@ -112,7 +114,7 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None, r
 
 
 def servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,
-               record=True):
+               record=True, renderer="tiny"):
     from twin.runfile import SCENES
 
     if scene not in SCENES:
@@ -129,6 +131,7 @@ def servo_main(displacement, plant, scene, desired_joints, desired_pose, method,
         plant=PlantSpec(kind=plant, desired_joints_deg=tuple(desired_joints) if desired_joints else None,
                         desired_pose=Displacement(tuple(desired_pose[:3]), tuple(desired_pose[3:])) if desired_pose else None),
         methods=(method,), width=width, loop=loop, control=control, seed=seed, source="twin servo",
+        render={"renderer": renderer},
     )
     from twin.apps.run import execute
 

@@ -128,7 +128,9 @@ class RenderSettings:
     """Renderer configuration (record :meth:`to_dict` with every run).
 
     Attributes:
-        renderer: 'tiny' (PyBullet ER_TINY_RENDERER, CPU, deterministic); the only one supported.
+        renderer: 'tiny' (PyBullet ER_TINY_RENDERER, CPU, deterministic; the default) or 'gl' (the
+            same world drawn with OpenGL through moderngl on EGL, :mod:`twin.world.gl_renderer`;
+            needs ``pip install 'twin[gl]'`` and an EGL driver; shadows unsupported).
         light: the default :class:`LightSettings` (used when ``render(light=None)``); a mapping
             of its fields is accepted.
         near_m, far_m: clipping planes of every tile (near >= 5 mm; the camera body must stay
@@ -164,8 +166,10 @@ class RenderSettings:
             object.__setattr__(self, "light", LightSettings(**self.light))
         if not isinstance(self.light, LightSettings):
             raise ValueError(f"light must be LightSettings or a mapping of its fields, got {self.light!r}")
-        if self.renderer != "tiny":
-            raise ValueError(f"renderer must be 'tiny' (ER_TINY_RENDERER), got {self.renderer!r}")
+        if self.renderer not in ("tiny", "gl"):
+            raise ValueError(f"renderer must be 'tiny' (ER_TINY_RENDERER) or 'gl' (OpenGL), got {self.renderer!r}")
+        if self.renderer == "gl" and self.light.shadow:
+            raise ValueError("renderer 'gl' draws no shadows: light.shadow must be false")
         if not 0.005 <= self.near_m < self.far_m:
             raise ValueError(f"need 0.005 <= near_m < far_m, got near {self.near_m}, far {self.far_m}")
         if not 0.0 < self.render_fov_deg < 360.0:
@@ -184,7 +188,7 @@ class RenderSettings:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["light"] = self.light.to_dict()
-        d["pybullet_renderer"] = "ER_TINY_RENDERER"
+        d["pybullet_renderer"] = "ER_TINY_RENDERER" if self.renderer == "tiny" else None
         d["grey_weights"] = GREY_WEIGHTS.tolist()
         d["pybullet_version"] = p.getAPIVersion()
         return d
@@ -418,6 +422,11 @@ class DHRenderer:
             m = cam.mask() & plan.content
             m.setflags(write=False)
             self.masks.append(m)
+        self._gl = None
+        if self.settings.renderer == "gl":
+            from twin.world.gl_renderer import GLTiles
+
+            self._gl = GLTiles(self.client_id)
         self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
         self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
         self.reset_stats()
@@ -452,7 +461,9 @@ class DHRenderer:
         t_gc = 0.0
         cid = self.client_id
         pads = 0
-        if self.settings.history_guard and camera_calls(cid) % 2:
+        if self._gl is not None:
+            self._gl.sync()
+        elif self.settings.history_guard and camera_calls(cid) % 2:
             t0 = time.perf_counter()
             camera_image(cid, 1, 1, _GUARD_VIEW, plan.tiles[0].proj, kw)
             t_gc += time.perf_counter() - t0
@@ -460,11 +471,16 @@ class DHRenderer:
         for tile in plan.tiles:
             view = _view_matrix(T, tile.R_lens_eye)
             t0 = time.perf_counter()
-            _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
-            t_gc += time.perf_counter() - t0
-            rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
             sl = atlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
-            np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
+            if self._gl is not None:
+                rgb, depth = self._gl.tile(tile.width, tile.height, view, tile.proj, light, with_range)
+                t_gc += time.perf_counter() - t0
+                np.matmul(rgb, GREY_WEIGHTS, out=sl)
+            else:
+                _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
+                t_gc += time.perf_counter() - t0
+                rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
+                np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
             if with_range:
                 d = np.asarray(depth, dtype=np.float32).reshape(tile.height, tile.width)
                 z = (n * f) / (f - (f - n) * d.astype(np.float64))
@@ -488,8 +504,12 @@ class DHRenderer:
 
     def describe(self) -> dict:
         """Planned work per lens (for run summaries and the bench)."""
+        gl = None
+        if self._gl is not None:
+            gl = {k: self._gl.renderer_info.get(k) for k in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR")}
         return {
             "settings": self.settings.to_dict(),
+            "opengl": gl,
             "lenses": [
                 {"width": cam.width, "height": cam.height, "face_px": pl.face_px, "tiles": len(pl.tiles),
                  "rendered_px": pl.pixels, "face_equivalents": round(pl.pixels / pl.face_px**2, 3)}
@@ -506,6 +526,7 @@ class DHRenderer:
 def _worker_main(conn, spec: dict) -> None:  # pragma: no cover - runs in a child process
     try:
         cv2.setNumThreads(1)
+        os.environ.setdefault("LP_NUM_THREADS", "1")  # renderer 'gl' on llvmpipe: one thread per worker
         from twin.world.scenes import build_scene
 
         cid = connect_direct()

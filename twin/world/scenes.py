@@ -41,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from twin.world.renderer import LightSettings
 from twin.world.textures import TEXTURE_VERSION, texture_file
+from twin.world.visuals import MeshVisual, register_mesh, register_texture
 
 SCENE_FORMAT = "twin-scene/1"
 SCENE_NAMES = ("lab", "lab_people", "hall", "house")
@@ -212,6 +213,7 @@ def add_textured_body(client_id: int, parts, texture_id: int | None, T_world_bod
                              physicsClientId=client_id)
     if texture_id is not None:
         p.changeVisualShape(body, -1, textureUniqueId=texture_id, physicsClientId=client_id)
+    register_mesh(client_id, body, MeshVisual(V, I, UV, N, texture_id, tuple(map(float, rgba))))
     return body
 
 
@@ -499,6 +501,7 @@ class _Builder:
         if key not in self.textures:
             path = texture_file(self._h("tex", kind, variant), kind, size, blur)
             self.textures[key] = p.loadTexture(str(path), physicsClientId=self.cid)
+            register_texture(self.cid, self.textures[key], path)
         return self.textures[key], float(spec.get("tile_m", 1.0)) * self.texture_scale
 
     def body(self, name: str, parts, tex_spec: dict, T_world_body, obstacle: bool = True) -> int:

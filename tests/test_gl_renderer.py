@@ -1,0 +1,69 @@
+"""The OpenGL tile renderer against TinyRenderer: same world, same tiles, same images."""
+
+import numpy as np
+import pytest
+
+from twin.calib import load_rig
+from twin.world.client import connect_direct, disconnect
+from twin.world.gl_renderer import gl_available
+from twin.world.renderer import DHRenderer, RenderSettings, lens_pose_list
+from twin.world.scenes import build_scene
+
+
+pytestmark = pytest.mark.skipif(not gl_available(), reason="moderngl with an EGL driver is not available")
+
+
+@pytest.fixture()
+def client():
+    cid = connect_direct()
+    yield cid
+    disconnect(cid)
+
+
+def _compare(a, b, mask):
+    d = np.abs(a - b)[mask]
+    return float(d.mean()), float((d > 1.0).mean())
+
+
+@pytest.mark.parametrize("scene", ["lab_people", "hall"])
+def test_gl_renders_what_tinyrenderer_renders(client, scene):
+    from twin.world.robot import A0509
+
+    rig = load_rig(width=160)
+    sc = build_scene(client, scene, seed=0)
+    robot = A0509.load(client, T_world_base=sc.T_world_base)
+    tiny = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light))
+    gl = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light, renderer="gl"))
+    q0 = robot.named_configuration("ready")
+    for k, t_s in enumerate((0.0, 7.5)):  # people (lab_people) walk between the two states
+        sc.set_time(t_s)
+        robot.set_joint_positions(q0 + np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5]) * k)
+        poses = lens_pose_list(robot)
+        light = sc.light_at(300 * k)  # the hall's lights are off at iteration 300
+        a = tiny.render(poses, light=light, with_range=True)
+        b = gl.render(poses, light=light, with_range=True)
+        for i in range(2):
+            m = tiny.masks[i]
+            assert np.array_equal(m, gl.masks[i])
+            mean, frac = _compare(a[i].image, b[i].image, m)
+            assert mean < 0.05 and frac < 0.002, (k, i, mean, frac)  # differences only at a few edge pixels
+            dr = np.abs(a[i].range_m - b[i].range_m)[m & np.isfinite(a[i].range_m)]
+            assert np.median(dr) < 1e-3 and np.mean(dr < 0.01) > 0.995
+            assert a[i].image[m].std() > 5  # not blank
+    if scene == "lab_people":
+        assert gl._gl._moving_bodies  # the people were detected as moving and drawn where they are
+
+
+def test_gl_is_deterministic_and_validates(client):
+    rig = load_rig(width=96)
+    sc = build_scene(client, "lab", seed=0)
+    gl = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light, renderer="gl"))
+    T = np.eye(4)
+    T[:3, 3] = 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1]))
+    x = gl.render([T, T])
+    y = gl.render([T, T])
+    assert all(a.image.tobytes() == b.image.tobytes() for a, b in zip(x, y))
+    with pytest.raises(ValueError, match="shadow"):
+        RenderSettings(renderer="gl", light={"shadow": True})
+    with pytest.raises(ValueError, match="renderer must be"):
+        RenderSettings(renderer="vulkan")

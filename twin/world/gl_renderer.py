@@ -1,0 +1,305 @@
+"""The DHRenderer's tiles drawn with OpenGL (moderngl on EGL; Mesa's llvmpipe on a CPU-only
+machine) instead of PyBullet's TinyRenderer, from the same PyBullet world.
+
+What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
+
+* geometry: every visual shape of every body at its current PyBullet pose (in-memory meshes as
+  registered by the scene builder, :mod:`twin.world.visuals`; URDF meshes and boxes from
+  ``getVisualShapeData``, placed at the link's inertial frame times the visual frame, vertices
+  scaled, normals only rotated -- as TinyRenderer does); back faces culled;
+* samples: TinyRenderer evaluates pixel ``i`` at NDC ``2 i / w - 1`` (not the pixel centre), so the
+  projection is shifted by half a pixel; rows are returned top-down;
+* shading, per channel in 0-255: texel ``t = trunc(texel * rgba)``, then ``trunc(ambient t +
+  (diffuse max(0, n.l) + specular max(0, r_z)^2) t light_color)`` clipped to 255, with ``n`` the
+  interpolated world normal and ``l`` the normalised light direction; nearest texel lookup with
+  repeat; the texture's first row is the image's last (TinyRenderer flips textures on load);
+  white where nothing is drawn;
+* depth: the OpenGL window depth, the same convention PyBullet returns.
+
+It does not reproduce TinyRenderer's rasterisation rule at shared edges, its float rounding nor
+its call-parity dependence; images differ from TinyRenderer's at silhouettes and by rare texel
+neighbours (measured in ``tests/test_gl_renderer.py`` and the README).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from twin.world.visuals import load_obj, mesh_of, texture_path
+
+_VERTEX = """
+#version 330
+uniform mat4 mvp;
+uniform mat3 rot;
+in vec3 in_pos;
+in vec3 in_nrm;
+in vec2 in_uv;
+in float in_layer;
+in vec4 in_rgba;
+out vec3 nrm;
+out vec2 uv;
+flat out float layer;
+flat out vec4 rgba;
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    nrm = rot * in_nrm;
+    uv = in_uv;
+    layer = in_layer;
+    rgba = in_rgba;
+}
+"""
+
+_FRAGMENT = """
+#version 330
+uniform sampler2DArray tex;
+uniform vec3 light_dir;
+uniform vec3 light_color;
+uniform float ambient;
+uniform float diffuse;
+uniform float specular;
+in vec3 nrm;
+in vec2 uv;
+flat in float layer;
+flat in vec4 rgba;
+out vec4 color;
+void main() {
+    vec3 texel = layer >= 0.0 ? floor(texture(tex, vec3(fract(uv), layer)).rgb * 255.0 + 0.5) : vec3(255.0);
+    vec3 t = floor(texel * rgba.rgb);
+    vec3 bn = normalize(nrm);
+    vec3 r = normalize(bn * (dot(bn, light_dir) * 2.0) - light_dir);
+    float spec = pow(max(r.z, 0.0), 2.0);
+    float dif = max(0.0, dot(bn, light_dir));
+    vec3 c = ambient * t + (diffuse * dif + specular * spec) * t * light_color;
+    color = vec4(min(floor(c), vec3(255.0)), 1.0);
+}
+"""
+
+
+def _pose_matrix(pos, orn) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+def _box(half):
+    from twin.world.scenes import box_mesh
+
+    V, I, UV, N = box_mesh(half)
+    return V[I], N[I], UV[I]
+
+
+def _transform(geo, T):
+    V, N, UV, L, C = geo
+    return V @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T, UV, L, C
+
+
+def gl_available() -> bool:
+    """Whether renderer 'gl' can run here (moderngl installed and an EGL context can be made)."""
+    try:
+        import moderngl
+
+        moderngl.create_standalone_context(backend="egl").release()
+        return True
+    except Exception:  # noqa: BLE001 - any failure means no
+        return False
+
+
+class GLTiles:
+    """Draws perspective tiles of one PyBullet client's world.
+
+    All of a client's textures go into one texture array (they must share one size), the bodies
+    that have not moved since they were first seen into one vertex buffer in world coordinates, and
+    each moving body or link into its own buffer in its frame: about a dozen draws per tile.
+
+    Args:
+        client_id: the PyBullet client whose bodies are drawn (poses read at every :meth:`sync`).
+
+    Raises:
+        RuntimeError: no OpenGL context (moderngl missing or no EGL on this machine), or a
+            visual shape it cannot draw.
+    """
+
+    def __init__(self, client_id: int):
+        try:
+            import moderngl
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise RuntimeError("renderer 'gl' needs moderngl: pip install 'twin[gl]'") from exc
+        try:
+            self.ctx = moderngl.create_standalone_context(backend="egl")
+        except Exception as exc:  # pragma: no cover - depends on the machine
+            raise RuntimeError(f"renderer 'gl': no EGL OpenGL context on this machine ({exc})") from exc
+        self._mgl = moderngl
+        self.cid = int(client_id)
+        self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        self._fbos = {}
+        self._base_inertial = {}
+        self._layers = {}
+        parts = self._collect()  # [(body, link, geometry in the link frame)]
+        self._tex = self._texture_array()
+        bodies = sorted({b for b, _, _ in parts})
+        self._multi_link = {b for b in bodies if p.getNumJoints(b, physicsClientId=self.cid) > 0}
+        self._parts = {}
+        for body, link, geo in parts:
+            self._parts.setdefault((body, link), []).append(geo)
+        self._static_pose = {b: self._frame_pose(b, -1) for b in bodies if b not in self._multi_link}
+        self._static_raw = {b: p.getBasePositionAndOrientation(b, physicsClientId=self.cid) for b in self._static_pose}
+        self._moving_bodies = set()
+        self._build_draws()
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.depth_func = "<="  # TinyRenderer: a later triangle at equal depth wins
+        self.renderer_info = dict(self.ctx.info)
+
+    # -- geometry -----------------------------------------------------------------------------
+
+    def _layer(self, tid) -> float:
+        if tid is None:
+            return -1.0
+        if tid not in self._layers:
+            self._layers[tid] = float(len(self._layers))
+        return self._layers[tid]
+
+    def _texture_array(self):
+        import cv2
+
+        imgs = []
+        for tid in sorted(self._layers, key=self._layers.get):
+            path = texture_path(self.cid, tid)
+            if path is None:
+                raise RuntimeError(f"renderer 'gl': texture {tid} of client {self.cid} was not registered")
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise RuntimeError(f"renderer 'gl': cannot read texture {path}")
+            imgs.append(np.ascontiguousarray(img[::-1, :, ::-1]))  # first row = the image's last, RGB
+        if not imgs:
+            imgs = [np.zeros((1, 1, 3), np.uint8)]
+        if len({im.shape for im in imgs}) > 1:
+            raise RuntimeError(f"renderer 'gl': the textures must share one size, got {sorted({im.shape for im in imgs})}")
+        h, w = imgs[0].shape[:2]
+        tex = self.ctx.texture_array((w, h, len(imgs)), 3, np.stack(imgs).tobytes())
+        tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+        tex.repeat_x = tex.repeat_y = True
+        return tex
+
+    def _collect(self):
+        """[(body, link, (V, N, UV, layer, rgba) per vertex in the link frame)] of every visual."""
+        parts = []
+        for body in range(p.getNumBodies(physicsClientId=self.cid)):
+            body = p.getBodyUniqueId(body, physicsClientId=self.cid)
+            for vs in p.getVisualShapeData(body, physicsClientId=self.cid):
+                link, gtype, dims, fname = vs[1], vs[2], vs[3], vs[4]
+                T_fv = _pose_matrix(vs[5], vs[6])
+                rgba, tid = tuple(vs[7]), None
+                if gtype == p.GEOM_MESH and not fname:
+                    mv = mesh_of(self.cid, body)
+                    if mv is None:
+                        raise RuntimeError(f"renderer 'gl': body {body} has an in-memory mesh that was not registered "
+                                           "(create it with twin.world.scenes.add_textured_body)")
+                    I = mv.indices
+                    V, N, UV = mv.vertices[I], mv.normals[I], mv.uvs[I]
+                    tid, rgba = mv.texture_id, mv.rgba
+                    T_fv = np.eye(4)
+                elif gtype == p.GEOM_MESH:
+                    V, N, UV = load_obj(fname.decode() if isinstance(fname, bytes) else fname)
+                    V = V * np.asarray(dims, float)
+                elif gtype == p.GEOM_BOX:
+                    V, N, UV = _box(0.5 * np.asarray(dims, float))
+                else:
+                    raise RuntimeError(f"renderer 'gl': body {body} link {link}: visual geometry type {gtype} "
+                                       "is not supported (meshes and boxes are)")
+                n = len(V)
+                geo = (V, N, UV, np.full((n, 1), self._layer(tid)), np.tile(np.asarray(rgba, float), (n, 1)))
+                parts.append((body, link, _transform(geo, T_fv)))
+        return parts
+
+    def _frame_pose(self, body, link) -> np.ndarray:
+        """World pose of the frame the visual frames are given in: the URDF link frame (for the
+        base, PyBullet's base pose is the inertial frame's: undo the local inertial frame)."""
+        if link < 0:
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+            if body not in self._base_inertial:
+                info = p.getDynamicsInfo(body, -1, physicsClientId=self.cid)
+                self._base_inertial[body] = np.linalg.inv(_pose_matrix(info[3], info[4]))
+            return _pose_matrix(pos, orn) @ self._base_inertial[body]
+        st = p.getLinkState(body, link, physicsClientId=self.cid)
+        return _pose_matrix(st[4], st[5])
+
+    def _vao(self, geos):
+        data = np.hstack([np.concatenate([g[i] for g in geos]) for i in range(5)]).astype("f4")
+        vbo = self.ctx.buffer(data.tobytes())
+        return self.ctx.vertex_array(self.prog, [(vbo, "3f 3f 2f 1f 4f", "in_pos", "in_nrm", "in_uv", "in_layer",
+                                                  "in_rgba")])
+
+    def _build_draws(self) -> None:
+        static, self._moving = [], []
+        for (body, link), geos in self._parts.items():
+            if link < 0 and body not in self._moving_bodies and body not in self._multi_link:
+                static += [_transform(g, self._static_pose[body]) for g in geos]
+            else:
+                self._moving.append(((body, link), self._vao(geos)))
+        self._static = self._vao(static) if static else None
+
+    def sync(self) -> None:
+        """Read the current world pose of every body or link that can move; a one-link body
+        found away from where it was first seen is drawn on its own from then on."""
+        moved = {b for b, raw in self._static_raw.items() if b not in self._moving_bodies
+                 and p.getBasePositionAndOrientation(b, physicsClientId=self.cid) != raw}
+        if moved:
+            self._moving_bodies |= moved
+            self._build_draws()
+        self._model = [self._frame_pose(*key) for key, _ in self._moving]
+
+    # -- drawing ------------------------------------------------------------------------------
+
+    def _fbo(self, w, h):
+        if (w, h) not in self._fbos:
+            color = self.ctx.renderbuffer((w, h), 4, dtype="f4")
+            depth = self.ctx.depth_renderbuffer((w, h))
+            self._fbos[(w, h)] = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+        return self._fbos[(w, h)]
+
+    def tile(self, width: int, height: int, view: list, proj: list, light, with_depth: bool = False):
+        """One tile: ((height, width, 3) float32 RGB 0-255 rows top-down, (height, width) float32
+        OpenGL depth or None). ``view`` and ``proj`` are column-major 4x4 lists as for
+        ``getCameraImage``; ``light`` a :class:`twin.world.renderer.LightSettings`. Call
+        :meth:`sync` after the world moved."""
+        V = np.asarray(view, float).reshape(4, 4).T
+        P = np.asarray(proj, float).reshape(4, 4).T
+        S = np.eye(4)
+        S[0, 3], S[1, 3] = 1.0 / width, 1.0 / height  # sample where TinyRenderer does (pixel corners)
+        PV = S @ P @ V
+        fbo = self._fbo(width, height)
+        fbo.use()
+        self.ctx.viewport = (0, 0, width, height)
+        fbo.clear(255.0, 255.0, 255.0, 1.0, depth=1.0)
+        ld = np.asarray(light.direction, float)
+        ld = ld / np.linalg.norm(ld)
+        pr = self.prog
+        pr["light_dir"].value = tuple(ld)
+        pr["light_color"].value = tuple(map(float, light.color))
+        pr["ambient"].value = float(light.ambient)
+        pr["diffuse"].value = float(light.diffuse)
+        pr["specular"].value = float(light.specular)
+        self._tex.use(0)
+        mvp, rot = pr["mvp"], pr["rot"]
+        if self._static is not None:
+            mvp.write(PV.T.astype("f4").tobytes())
+            rot.write(np.eye(3, dtype="f4").tobytes())
+            self._static.render()
+        for (_, vao), M in zip(self._moving, self._model):
+            mvp.write((PV @ M).T.astype("f4").tobytes())
+            rot.write(np.ascontiguousarray(M[:3, :3].T).astype("f4").tobytes())
+            vao.render()
+        rgb = np.frombuffer(fbo.read(components=3, dtype="f4"), dtype=np.float32).reshape(height, width, 3)[::-1]
+        depth = None
+        if with_depth:
+            depth = np.frombuffer(fbo.read(attachment=-1, components=1, dtype="f4"),
+                                  dtype=np.float32).reshape(height, width)[::-1]
+        return rgb, depth
+
+    def close(self) -> None:
+        try:
+            self.ctx.release()
+        except Exception:  # noqa: BLE001 - best effort at teardown
+            pass

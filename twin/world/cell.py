@@ -138,6 +138,7 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
         describe = {
             "scene": scene.describe(),
             "render": settings.to_dict(),
+            "opengl": (renderer.worker_describe[0] if parallel else renderer.describe()).get("opengl"),
             "render_workers": int(workers or 0),
             "desired_scene_time_s": DESIRED_TIME_S,
         }

@@ -622,6 +622,7 @@ class ParallelDHRenderer:
         ctx = mp.get_context("spawn")
         self._procs, self._conns = [], []
         self.masks = []
+        self.worker_describe = []  # each worker's DHRenderer.describe()
         self._closed = False
         try:
             for cam in self.cameras:
@@ -644,6 +645,7 @@ class ParallelDHRenderer:
                 if msg[0] == "error":
                     raise RuntimeError(f"render worker failed:\n{msg[1]}")
                 self.masks.append(msg[1])
+                self.worker_describe.append(msg[2])
         except BaseException:
             self.close()
             raise

@@ -80,13 +80,17 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
 @click.option("--time", "time_s", default=0.0, show_default=True, help="scene time (s), moves people")
 @click.option("--iteration", default=0, show_default=True, help="servo iteration (light schedule)")
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="output PNG")
-def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out):
+@click.option("--renderer", type=click.Choice(["tiny", "gl"]), default="tiny", show_default=True,
+              help="see 'twin replay --help'")
+def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, renderer):
     """Write one acquisition as c1 | c2 side by side (height = width per lens, 0 outside the
     fisheye circles)."""
     import cv2
 
+    from twin.world.renderer import RenderSettings
+
     img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
-                         time_s, iteration)
+                         time_s, iteration, settings=RenderSettings(renderer=renderer))
     if not cv2.imwrite(out, img):
         raise click.ClickException(f"cannot write {out}")
     click.echo(f"wrote {out} ({img.shape[1]}x{img.shape[0]}, scene {scene}, seed {seed})", err=True)

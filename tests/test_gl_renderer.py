@@ -7,7 +7,7 @@ from twin.calib import load_rig
 from twin.world.client import connect_direct, disconnect
 from twin.world.gl_renderer import gl_available
 from twin.world.renderer import DHRenderer, RenderSettings, lens_pose_list
-from twin.world.scenes import build_scene
+from twin.world.scenes import add_textured_body, build_scene
 
 
 pytestmark = pytest.mark.skipif(not gl_available(), reason="moderngl with an EGL driver is not available")
@@ -63,6 +63,18 @@ def test_gl_is_deterministic_and_validates(client):
     x = gl.render([T, T])
     y = gl.render([T, T])
     assert all(a.image.tobytes() == b.image.tobytes() for a, b in zip(x, y))
+    # a body added after the renderer was made is drawn, as TinyRenderer draws it
+    tiny = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light))
+    T_box = np.eye(4)
+    T_box[:3, 3] = T[:3, 3] + [0.0, 0.0, 0.6]  # above the rig: in both hemispheres' view
+    add_textured_body(client, [((0.3, 0.3, 0.05), (0.0, 0.0, 0.0))], None, T_box, rgba=(0.9, 0.2, 0.2, 1.0))
+    z = gl.render([T, T])
+    t = tiny.render([T, T])
+    assert any(np.abs(a.image - b.image).max() > 20 for a, b in zip(x, z))  # the box shows
+    for i in range(2):
+        mean, frac = _compare(t[i].image, z[i].image, tiny.masks[i])
+        # at W = 96 the box outline is ~1 % of the pixels; the rasterisation rules differ along it
+        assert mean < 0.2 and frac < 0.005, (mean, frac)
     with pytest.raises(ValueError, match="shadow"):
         RenderSettings(renderer="gl", light={"shadow": True})
     with pytest.raises(ValueError, match="renderer must be"):

@@ -134,9 +134,22 @@ class GLTiles:
         self.cid = int(client_id)
         self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
         self._fbos = {}
+        self._tex = None
+        self._load_world()
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.depth_func = "<="  # TinyRenderer: a later triangle at equal depth wins
+        self.renderer_info = dict(self.ctx.info)
+
+    # -- geometry -----------------------------------------------------------------------------
+
+    def _load_world(self) -> None:
+        """Read every body's visual shapes (again: bodies were added or removed)."""
         self._base_inertial = {}
         self._layers = {}
+        self._n_bodies = p.getNumBodies(physicsClientId=self.cid)
         parts = self._collect()  # [(body, link, geometry in the link frame)]
+        if self._tex is not None:
+            self._tex.release()
         self._tex = self._texture_array()
         bodies = sorted({b for b, _, _ in parts})
         self._multi_link = {b for b in bodies if p.getNumJoints(b, physicsClientId=self.cid) > 0}
@@ -147,11 +160,6 @@ class GLTiles:
         self._static_raw = {b: p.getBasePositionAndOrientation(b, physicsClientId=self.cid) for b in self._static_pose}
         self._moving_bodies = set()
         self._build_draws()
-        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
-        self.ctx.depth_func = "<="  # TinyRenderer: a later triangle at equal depth wins
-        self.renderer_info = dict(self.ctx.info)
-
-    # -- geometry -----------------------------------------------------------------------------
 
     def _layer(self, tid) -> float:
         if tid is None:
@@ -228,10 +236,14 @@ class GLTiles:
     def _vao(self, geos):
         data = np.hstack([np.concatenate([g[i] for g in geos]) for i in range(5)]).astype("f4")
         vbo = self.ctx.buffer(data.tobytes())
+        self._gpu.append(vbo)
         return self.ctx.vertex_array(self.prog, [(vbo, "3f 3f 2f 1f 4f", "in_pos", "in_nrm", "in_uv", "in_layer",
                                                   "in_rgba")])
 
     def _build_draws(self) -> None:
+        for obj in getattr(self, "_gpu", []):
+            obj.release()
+        self._gpu = []
         static, self._moving = [], []
         for (body, link), geos in self._parts.items():
             if link < 0 and body not in self._moving_bodies and body not in self._multi_link:
@@ -239,10 +251,14 @@ class GLTiles:
             else:
                 self._moving.append(((body, link), self._vao(geos)))
         self._static = self._vao(static) if static else None
+        self._gpu += [vao for _, vao in self._moving] + ([self._static] if self._static is not None else [])
 
     def sync(self) -> None:
         """Read the current world pose of every body or link that can move; a one-link body
-        found away from where it was first seen is drawn on its own from then on."""
+        found away from where it was first seen is drawn on its own from then on. Bodies added or
+        removed since the last call are picked up (changed colours or textures are not)."""
+        if p.getNumBodies(physicsClientId=self.cid) != self._n_bodies:
+            self._load_world()
         moved = {b for b, raw in self._static_raw.items() if b not in self._moving_bodies
                  and p.getBasePositionAndOrientation(b, physicsClientId=self.cid) != raw}
         if moved:

@@ -5,8 +5,9 @@ What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read t
 
 * geometry: every visual shape of every body at its current PyBullet pose (in-memory meshes as
   registered by the scene builder, :mod:`twin.world.visuals`; URDF meshes and boxes from
-  ``getVisualShapeData``, placed at the link's inertial frame times the visual frame, vertices
-  scaled, normals only rotated -- as TinyRenderer does); back faces culled;
+  ``getVisualShapeData``, placed at the URDF link frame times the visual frame -- for a base,
+  PyBullet's base pose times the inverse local inertial frame --, vertices scaled, normals only
+  rotated, as TinyRenderer does); back faces culled; bodies added or removed are picked up;
 * samples: TinyRenderer evaluates pixel ``i`` at NDC ``2 i / w - 1`` (not the pixel centre), so the
   projection is shifted by half a pixel; rows are returned top-down;
 * shading, per channel in 0-255: texel ``t = trunc(texel * rgba)``, then ``trunc(ambient t +

@@ -38,3 +38,24 @@ def test_arm_run_is_deterministic(tmp_path):
     assert a["iterations"] == b["iterations"] == 12
     for k in ("T_world_rig", "q", "v_rig", "cost"):
         assert np.array_equal(ta[k], tb[k]), k
+
+
+def test_renderer_gl_unavailable_is_a_one_line_error(tmp_path, monkeypatch):
+    """Without moderngl or EGL, --renderer gl exits 2 naming the run file and the field."""
+    from click.testing import CliRunner
+
+    from twin.cli import cli
+    from twin.world.gl_renderer import GLTiles, GLUnavailable
+
+    def no_gl():
+        raise GLUnavailable("renderer 'gl' needs moderngl: pip install 'twin[gl]'")
+
+    monkeypatch.setattr(GLTiles, "_context", staticmethod(no_gl))
+    runner = CliRunner()
+    res = runner.invoke(cli, ["replay", "1", "--method", "dhpvs", "--renderer", "gl", "--width", "48", "--max-iter", "1",
+                              "--no-record", "--out", str(tmp_path)])
+    assert res.exit_code == 2, res.output
+    assert "exp1.yaml: field 'render.renderer': renderer 'gl' needs moderngl" in res.output
+    assert "Traceback" not in res.output
+    res = runner.invoke(cli, ["snapshot", "--renderer", "gl", "--width", "48", "--out", str(tmp_path / "s.png")])
+    assert res.exit_code == 2 and "needs moderngl" in res.output

@@ -45,7 +45,9 @@ def input_errors():
     from twin.calib import CalibrationError
     from twin.runfile import RunFileError
 
-    errs = [RunFileError, CalibrationError, StartError, FileNotFoundError]
+    from twin.world.gl_renderer import GLUnavailable
+
+    errs = [RunFileError, CalibrationError, StartError, FileNotFoundError, GLUnavailable]
     try:
         from twin.plants import StartPoseError
 
@@ -131,6 +133,13 @@ def bench(out, sections, quick, renderers):
     for s in sections:
         if s not in SECTIONS:
             fail(f"--section: expected one of {', '.join(SECTIONS)}, got {s!r}")
+    if "gl" in renderers:
+        from twin.world.gl_renderer import GLTiles, GLUnavailable
+
+        try:
+            GLTiles.check()
+        except GLUnavailable as exc:
+            fail(f"--renderer gl: {exc}")
     res = run_bench(sections, Path(out), quick=quick, renderers=renderers or None)
     click.echo(json.dumps(res, indent=2))
     click.echo(f"wrote {out}")

@@ -87,10 +87,14 @@ def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, re
     fisheye circles)."""
     import cv2
 
+    from twin.cli import fail, input_errors
     from twin.world.renderer import RenderSettings
 
-    img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
-                         time_s, iteration, settings=RenderSettings(renderer=renderer))
+    try:
+        img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
+                             time_s, iteration, settings=RenderSettings(renderer=renderer))
+    except input_errors() as exc:
+        fail(str(exc))
     if not cv2.imwrite(out, img):
         raise click.ClickException(f"cannot write {out}")
     click.echo(f"wrote {out} ({img.shape[1]}x{img.shape[0]}, scene {scene}, seed {seed})", err=True)

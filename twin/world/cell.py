@@ -98,6 +98,13 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
         T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
 
         parallel = bool(workers and workers > 1)
+        if settings.renderer == "gl":
+            from twin.world.gl_renderer import GLTiles, GLUnavailable
+
+            try:  # fail here with the run file's name, not in a render worker
+                GLTiles.check()
+            except GLUnavailable as exc:
+                raise StartError(f"{spec.source}: field 'render.renderer': {exc}") from None
         if parallel:
             renderer = ParallelDHRenderer(rig.cameras, settings, scene=scene, robot=robot if robot is not None else None)
             closers.append(renderer.close)

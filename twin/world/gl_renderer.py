@@ -96,14 +96,16 @@ def _transform(geo, T):
     return V @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T, UV, L, C
 
 
+class GLUnavailable(RuntimeError):
+    """Renderer 'gl' cannot run here (moderngl missing or no EGL context)."""
+
+
 def gl_available() -> bool:
     """Whether renderer 'gl' can run here (moderngl installed and an EGL context can be made)."""
     try:
-        import moderngl
-
-        moderngl.create_standalone_context(backend="egl").release()
+        GLTiles.check()
         return True
-    except Exception:  # noqa: BLE001 - any failure means no
+    except GLUnavailable:
         return False
 
 
@@ -118,19 +120,28 @@ class GLTiles:
         client_id: the PyBullet client whose bodies are drawn (poses read at every :meth:`sync`).
 
     Raises:
-        RuntimeError: no OpenGL context (moderngl missing or no EGL on this machine), or a
-            visual shape it cannot draw.
+        GLUnavailable: no OpenGL context (moderngl missing or no EGL on this machine).
+        RuntimeError: a visual shape it cannot draw.
     """
 
-    def __init__(self, client_id: int):
+    @staticmethod
+    def _context():
         try:
             import moderngl
         except ImportError as exc:  # pragma: no cover - depends on the install
-            raise RuntimeError("renderer 'gl' needs moderngl: pip install 'twin[gl]'") from exc
+            raise GLUnavailable("renderer 'gl' needs moderngl: pip install 'twin[gl]'") from exc
         try:
-            self.ctx = moderngl.create_standalone_context(backend="egl")
+            return moderngl, moderngl.create_standalone_context(backend="egl")
         except Exception as exc:  # pragma: no cover - depends on the machine
-            raise RuntimeError(f"renderer 'gl': no EGL OpenGL context on this machine ({exc})") from exc
+            raise GLUnavailable(f"renderer 'gl': no EGL OpenGL context on this machine ({exc})") from exc
+
+    @classmethod
+    def check(cls) -> None:
+        """Raise :class:`GLUnavailable` (with the reason) if renderer 'gl' cannot run here."""
+        cls._context()[1].release()
+
+    def __init__(self, client_id: int):
+        moderngl, self.ctx = self._context()
         self._mgl = moderngl
         self.cid = int(client_id)
         self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)

@@ -110,6 +110,7 @@ def build_cell_run(spec, rig, workers: int = 0, lenses=(0, 1)):
             closers.append(renderer.close)
         else:
             renderer = DHRenderer(cid, rig.cameras, settings)
+            closers.append(renderer.close)
 
         def render_at(T_world_rig, iteration, only=None):
             """Both lenses, or only the lenses ``only`` (others blank; workers always render both)."""

@@ -327,7 +327,25 @@ class GLTiles:
         return rgb, depth
 
     def close(self) -> None:
+        """Release every GPU object and the context (also at garbage collection)."""
+        if getattr(self, "ctx", None) is None:
+            return
+        objs = list(getattr(self, "_gpu", []))
+        if getattr(self, "_tex", None) is not None:
+            objs.append(self._tex)
+        for fbo in getattr(self, "_fbos", {}).values():
+            objs += [fbo] + list(fbo.color_attachments) + [fbo.depth_attachment]
+        for obj in objs + [getattr(self, "prog", None)]:
+            try:
+                if obj is not None:
+                    obj.release()
+            except Exception:  # noqa: BLE001 - best effort at teardown
+                pass
         try:
             self.ctx.release()
         except Exception:  # noqa: BLE001 - best effort at teardown
             pass
+        self.ctx = None
+
+    def __del__(self):
+        self.close()

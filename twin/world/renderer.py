@@ -431,6 +431,12 @@ class DHRenderer:
         self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
         self.reset_stats()
 
+    def close(self) -> None:
+        """Release the OpenGL resources of renderer 'gl' (nothing to do for 'tiny')."""
+        if getattr(self, "_gl", None) is not None:
+            self._gl.close()
+            self._gl = None
+
     def reset_stats(self) -> None:
         self.stats = {"calls": 0, "guard_calls": 0, "renders": 0, "t_total_s": 0.0, "t_getcam_s": 0.0, "pixels": 0}
 
@@ -811,6 +817,7 @@ def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: 
                 res["pairs_per_s_2workers_median"] = float(np.median(prates))
                 res["ms_per_pair_2workers"] = 1e3 / max(prates)
             results.append(res)
+            r.close()
             if arm is not None:
                 arm.set_joint_positions(poses[0][0])
         return {"scene": scene, "seed": seed, "overrides": overrides or {}, "n": n, "repeats": repeats,

@@ -52,3 +52,18 @@ def test_minimal_form_round_trip(rng):
     te, re = pose_error(Td @ T, Td)
     np.testing.assert_allclose(te, t, atol=1e-12)
     np.testing.assert_allclose(re, tu, atol=1e-9)
+
+
+def test_pose_from_quat_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from twin.geometry import pose_from_quat
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        t = rng.normal(size=3)
+        T = pose_from_quat(t, q)
+        assert np.allclose(T[:3, :3], Rotation.from_quat(q).as_matrix(), atol=1e-12)
+        assert np.allclose(T[:3, 3], t) and np.allclose(T[3], [0, 0, 0, 1])

@@ -31,6 +31,21 @@ def make_pose(R=None, t=None) -> np.ndarray:
     return T
 
 
+def pose_from_quat(pos, quat_xyzw) -> np.ndarray:
+    """4x4 pose from a position and a unit quaternion (x, y, z, w), PyBullet's order, in plain
+    floats (fast: called per link per frame)."""
+    x, y, z, w = quat_xyzw
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n
+    xx, yy, zz = x * x * s, y * y * s, z * z * s
+    xy, xz, yz = x * y * s, x * z * s, y * z * s
+    wx, wy, wz = w * x * s, w * y * s, w * z * s
+    return np.array([[1.0 - yy - zz, xy - wz, xz + wy, pos[0]],
+                     [xy + wz, 1.0 - xx - zz, yz - wx, pos[1]],
+                     [xz - wy, yz + wx, 1.0 - xx - yy, pos[2]],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
 def pose_from_tu(t, thetau_deg) -> np.ndarray:
     """Pose from the paper's minimal form r = (t in m, theta*u in degrees)."""
     return make_pose(Rotation.from_rotvec(np.radians(np.asarray(thetau_deg, dtype=float))), t)

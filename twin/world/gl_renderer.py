@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
+from twin.geometry import invert, pose_from_quat
 from twin.world.visuals import load_obj, mesh_of, texture_path
 
 _VERTEX = """
@@ -75,13 +76,6 @@ void main() {
     color = vec4(min(floor(c), vec3(255.0)), 1.0);
 }
 """
-
-
-def _pose_matrix(pos, orn) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-    T[:3, 3] = pos
-    return T
 
 
 def _box(half):
@@ -168,8 +162,9 @@ class GLTiles:
         self._parts = {}
         for body, link, geo in parts:
             self._parts.setdefault((body, link), []).append(geo)
-        self._static_pose = {b: self._frame_pose(b, -1) for b in bodies if b not in self._multi_link}
-        self._static_raw = {b: p.getBasePositionAndOrientation(b, physicsClientId=self.cid) for b in self._static_pose}
+        # base pose of each one-link body when first seen: static until it changes
+        self._static_raw = {b: p.getBasePositionAndOrientation(b, physicsClientId=self.cid)
+                            for b in bodies if b not in self._multi_link}
         self._moving_bodies = set()
         self._build_draws()
 
@@ -209,7 +204,7 @@ class GLTiles:
             body = p.getBodyUniqueId(body, physicsClientId=self.cid)
             for vs in p.getVisualShapeData(body, physicsClientId=self.cid):
                 link, gtype, dims, fname = vs[1], vs[2], vs[3], vs[4]
-                T_fv = _pose_matrix(vs[5], vs[6])
+                T_fv = pose_from_quat(vs[5], vs[6])
                 rgba, tid = tuple(vs[7]), None
                 if gtype == p.GEOM_MESH and not fname:
                     mv = mesh_of(self.cid, body)
@@ -233,17 +228,21 @@ class GLTiles:
                 parts.append((body, link, _transform(geo, T_fv)))
         return parts
 
+    def _base_inertial_of(self, body) -> np.ndarray:
+        """T_inertial_link of a body's base (PyBullet's base pose is the inertial frame's)."""
+        if body not in self._base_inertial:
+            info = p.getDynamicsInfo(body, -1, physicsClientId=self.cid)
+            self._base_inertial[body] = invert(pose_from_quat(info[3], info[4]))
+        return self._base_inertial[body]
+
     def _frame_pose(self, body, link) -> np.ndarray:
         """World pose of the frame the visual frames are given in: the URDF link frame (for the
         base, PyBullet's base pose is the inertial frame's: undo the local inertial frame)."""
         if link < 0:
             pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
-            if body not in self._base_inertial:
-                info = p.getDynamicsInfo(body, -1, physicsClientId=self.cid)
-                self._base_inertial[body] = np.linalg.inv(_pose_matrix(info[3], info[4]))
-            return _pose_matrix(pos, orn) @ self._base_inertial[body]
+            return pose_from_quat(pos, orn) @ self._base_inertial_of(body)
         st = p.getLinkState(body, link, physicsClientId=self.cid)
-        return _pose_matrix(st[4], st[5])
+        return pose_from_quat(st[4], st[5])
 
     def _vao(self, geos):
         data = np.hstack([np.concatenate([g[i] for g in geos]) for i in range(5)]).astype("f4")
@@ -259,7 +258,8 @@ class GLTiles:
         static, self._moving = [], []
         for (body, link), geos in self._parts.items():
             if link < 0 and body not in self._moving_bodies and body not in self._multi_link:
-                static += [_transform(g, self._static_pose[body]) for g in geos]
+                T = pose_from_quat(*self._static_raw[body]) @ self._base_inertial_of(body)
+                static += [_transform(g, T) for g in geos]
             else:
                 self._moving.append(((body, link), self._vao(geos)))
         self._static = self._vao(static) if static else None

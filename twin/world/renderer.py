@@ -28,6 +28,8 @@ Facts this relies on (``facts/toolchain.md`` and the TinyRenderer sources):
   every call here goes through; a client must be opened with
   :func:`twin.world.client.connect_direct` (count 0) and get no other getCameraImage calls.
 
+Grey levels: ITU-R BT.601 luma weights :data:`GREY_WEIGHTS` applied to R, G, B in float32 (no
+gamma handling), 0-255.
 """
 
 from __future__ import annotations

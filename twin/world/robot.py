@@ -36,6 +36,8 @@ import pybullet as p
 import yaml
 from scipy.spatial.transform import Rotation
 
+from twin.geometry import invert, pose_from_quat
+
 ARM_JOINT_NAMES = ("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")
 FLANGE_LINK = "link_6"
 LENS_LINKS = {"c1": "lens_c1", "c2": "lens_c2"}
@@ -67,27 +69,6 @@ def robots_dir() -> Path:
     raise FileNotFoundError(
         "A0509 URDF not found; tried: " + "; ".join(tried)
         + ". Set TWIN_ROBOTS_DIR to the directory that holds a0509/a0509.urdf.")
-
-
-def _pose(pos, quat_xyzw) -> np.ndarray:
-    """4x4 pose from a position and a unit quaternion (x, y, z, w), in plain floats (fast)."""
-    x, y, z, w = quat_xyzw
-    n = x * x + y * y + z * z + w * w
-    s = 2.0 / n
-    xx, yy, zz = x * x * s, y * y * s, z * z * s
-    xy, xz, yz = x * y * s, x * z * s, y * z * s
-    wx, wy, wz = w * x * s, w * y * s, w * z * s
-    return np.array([[1.0 - yy - zz, xy - wz, xz + wy, pos[0]],
-                     [xy + wz, 1.0 - xx - zz, yz - wx, pos[1]],
-                     [xz - wy, yz + wx, 1.0 - xx - yy, pos[2]],
-                     [0.0, 0.0, 0.0, 1.0]])
-
-
-def _inv(T) -> np.ndarray:
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
 
 
 @dataclass(frozen=True)
@@ -144,7 +125,7 @@ class A0509:
         self._T_com_link = {}
         for nm, li in self._link_index.items():
             d = p.getDynamicsInfo(self._body, li, physicsClientId=cid)
-            self._T_com_link[nm] = _inv(_pose(d[3], d[4]))
+            self._T_com_link[nm] = invert(pose_from_quat(d[3], d[4]))
         self._flange_id = self._link_index[FLANGE_LINK]
         # calculateJacobian's localPosition of the link_6 origin (link-frame coordinates, see above)
         self._flange_local = [0.0, 0.0, 0.0]
@@ -153,7 +134,7 @@ class A0509:
         self._R_world_base = self.link_pose(BASE_LINK)[:3, :3].copy()
         self._base_is_world = bool(np.allclose(self._R_world_base, np.eye(3), atol=0.0, rtol=0.0))
         pos, orn = p.getBasePositionAndOrientation(self._body, physicsClientId=cid)
-        self._T_basecom_world = _inv(_pose(pos, orn))
+        self._T_basecom_world = invert(pose_from_quat(pos, orn))
         self._T_flange_lens = self._compute_T_flange_lens()
 
     # ------------------------------------------------------------------ construction
@@ -286,7 +267,7 @@ class A0509:
         else:
             s = p.getLinkState(self._body, li, computeForwardKinematics=True, physicsClientId=self._cid)
             pos, orn = s[0], s[1]
-        return _pose(pos, orn) @ self._T_com_link[name]
+        return pose_from_quat(pos, orn) @ self._T_com_link[name]
 
     def base_pose(self) -> np.ndarray:
         """T_world_base."""
@@ -295,14 +276,14 @@ class A0509:
     def flange_pose(self) -> np.ndarray:
         """T_world_flange: pose of link_6 (the flange / rig frame) at the current state."""
         s = p.getLinkState(self._body, self._flange_id, computeForwardKinematics=True, physicsClientId=self._cid)
-        return _pose(s[0], s[1]) @ self._T_com_link[FLANGE_LINK]
+        return pose_from_quat(s[0], s[1]) @ self._T_com_link[FLANGE_LINK]
 
     def lens_poses(self) -> dict[str, np.ndarray]:
         """T_world_lens for lenses ``c1`` and ``c2`` at the current state."""
         return {k: self.link_pose(ln) for k, ln in LENS_LINKS.items()}
 
     def _compute_T_flange_lens(self) -> dict[str, np.ndarray]:
-        T_flange_world = _inv(self.flange_pose())
+        T_flange_world = invert(self.flange_pose())
         return {k: T_flange_world @ self.link_pose(ln) for k, ln in LENS_LINKS.items()}
 
     def jacobian_base(self, q=None) -> np.ndarray:
@@ -356,7 +337,7 @@ class A0509:
         """
         T_target = np.asarray(T_world_flange_target, dtype=float)
         T_basecom_target = self._T_basecom_world @ T_target
-        R_basecom_com = T_basecom_target[:3, :3] @ _inv(self._T_com_link[FLANGE_LINK])[:3, :3]
+        R_basecom_com = T_basecom_target[:3, :3] @ invert(self._T_com_link[FLANGE_LINK])[:3, :3]
         rest = np.asarray(q_seed if rest_q is None else rest_q, dtype=float)
         kw = {}
         if use_limits:

@@ -9,6 +9,7 @@ at :func:`twin.world.client.disconnect`). URDF visuals (the arm) are read back f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,13 @@ def forget(client_id: int) -> None:
 
 def load_obj(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Triangles of a Wavefront OBJ file as unindexed (vertices (3M, 3), normals (3M, 3), uvs
-    (3M, 2)); polygons are fanned; missing normals are the face normal, missing UVs 0."""
+    (3M, 2)), read-only; polygons are fanned; missing normals are the face normal, missing UVs 0.
+    Parsed once per file (the arm uses one mesh for 28 visuals)."""
+    return _load_obj(str(Path(path).resolve()))
+
+
+@lru_cache(maxsize=64)
+def _load_obj(path: str):
     v, vn, vt = [], [], []
     out_v, out_n, out_t = [], [], []
     for line in Path(path).read_text().splitlines():
@@ -83,4 +90,7 @@ def load_obj(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                     out_v.append(v[c[0]])
                     out_t.append(vt[c[1]] if c[1] is not None else [0.0, 0.0])
                     out_n.append(vn[c[2]] if c[2] is not None else fn)
-    return np.asarray(out_v, float), np.asarray(out_n, float), np.asarray(out_t, float)
+    arrays = tuple(np.asarray(a, float) for a in (out_v, out_n, out_t))
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays

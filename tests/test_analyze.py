@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from twin.analytic import LensImage
+from twin.records import LensImage
 from twin.apps.analyze import AnalyzeError, analyze, cause_sentence
 from twin.apps.run import execute
 from twin.geometry import pose_from_tu
@@ -140,13 +140,13 @@ def reports(runs):
 def test_report_names_the_cause(runs, reports, name):
     run_dir, summary = runs[name]
     kind, words, more = EXPECTED[name]
-    assert summary["violation"]["kind"] == kind
+    assert summary.violation.kind == kind
     report = reports[name]
     assert report == run_dir / "analysis" / "report.md"
     md = report.read_text()
     cause = md.split("## Cause", 1)[1].split("##", 1)[0]
     assert words in cause and more in cause, cause
-    it = summary["violation"]["iteration"]
+    it = summary.violation.iteration
     assert f"at iteration {it} (t = " in cause
     assert f"| {kind} | {it} |" in cause                  # the facts table
     for png in ("trajectory", "joints", "safety", "error", "acquisitions"):
@@ -160,15 +160,15 @@ def test_closest_approach_matches_the_violation(runs, reports):
     """The closest approach to the violated limit is the violation's own value, at its iteration."""
     s = runs["self_collision"][1]
     md = reports["self_collision"].read_text()
-    d = s["violation"]["detail"]
+    d = s.violation.detail
     row = next(ln for ln in md.splitlines() if ln.startswith("| self-collision |"))
-    assert f"{1e3 * d['distance_m']:.1f} mm (link_2 – camera_body)" in row and f"| {s['violation']['iteration']} |" in row
+    assert f"{1e3 * d['distance_m']:.1f} mm (link_2 – camera_body)" in row and f"| {s.violation.iteration} |" in row
     md = reports["joint_limit"].read_text()
     row = next(ln for ln in md.splitlines() if ln.startswith("| joint limit |"))
     assert "joint_3" in row and "from its upper limit 160.0°" in row
     md = reports["workspace"].read_text()
     row = next(ln for ln in md.splitlines() if ln.startswith("| cell box |"))
-    assert "(face x_max)" in row and f"| {runs['workspace'][1]['violation']['iteration']} |" in row
+    assert "(face x_max)" in row and f"| {runs['workspace'][1].violation.iteration} |" in row
 
 
 def test_cause_sentence_formats():
@@ -192,7 +192,7 @@ def test_cause_sentence_formats():
 
 def test_converged_run_has_no_violation_section(tmp_path):
     s = execute(analytic_spec(camera={"width": W}), "dhpvs", tmp_path / "run", record=False, progress=False)
-    assert s["outcome"] == "converged"
+    assert s.outcome == "converged"
     md = analyze(tmp_path / "run").read_text()
     cause = md.split("## Cause", 1)[1].split("##", 1)[0]
     assert "No limit was hit. The run ended converged" in cause and "|" not in cause

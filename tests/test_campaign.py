@@ -25,6 +25,7 @@ from twin.apps.campaign import CampaignError, config_hash, expand, load_campaign
 from twin.apps.table import build_table
 from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
 from twin.geometry import pose_from_tu
+from twin.photometric import FeatureConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -93,7 +94,7 @@ def reference(tmp_path_factory):
     (lambda d: d["difficulties"]["d2"].pop("r_range_deg"), "difficulties.d2.r_range_deg"),
     (lambda d: d.update(methods=["dhpvs", "ibvs"]), "methods[1]"),
     (lambda d: d["run"]["loop"].update(max_iterationz=3), "run.loop.max_iterationz"),
-    (lambda d: d["run"]["control"].update(gain=-1.0), "run.control"),
+    (lambda d: d["run"]["control"].update(gain=-1.0), "run.control.gain"),
     (lambda d: d["run"]["camera"].update(width="big"), "run.camera.width"),
     (lambda d: d["paper"]["dhpvs"].update(d9={"cs": 1}), "paper.dhpvs.d9"),
     (lambda d: d["paper"]["dhpvs"]["d1"].update(tl=None), "paper.dhpvs.d1.tl"),
@@ -189,7 +190,7 @@ def test_displacements_follow_the_protocol():
         Ts = Td @ pose_from_tu(r.spec.displacement.t_m, r.spec.displacement.thetau_deg)
         assert world.contains(Td[:3, 3], 0.8) and world.contains(Ts[:3, 3], 0.3)
         assert 1.0 <= Td[2, 3] <= 2.0
-        assert r.spec.plant.kind == "free" and r.spec.scene == "analytic" and r.spec.feature == {}
+        assert r.spec.plant.kind == "free" and r.spec.scene.name == "analytic" and r.spec.feature == FeatureConfig()
 
 
 # ------------------------------------------------------------------------------ running

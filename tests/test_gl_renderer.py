@@ -6,7 +6,8 @@ import pytest
 from twin.calib import load_rig
 from twin.world.client import connect_direct, disconnect
 from twin.world.gl_renderer import gl_available
-from twin.world.renderer import DHRenderer, RenderSettings, lens_pose_list
+from twin.world.renderer import DHRenderer
+from twin.world.settings import RenderSettings
 from twin.world.scenes import add_textured_body, build_scene
 
 
@@ -38,7 +39,7 @@ def test_gl_renders_what_tinyrenderer_renders(client, scene):
     for k, t_s in enumerate((0.0, 7.5)):  # people (lab_people) walk between the two states
         sc.set_time(t_s)
         robot.set_joint_positions(q0 + np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5]) * k)
-        poses = lens_pose_list(robot)
+        poses = robot.lens_pose_list()
         light = sc.light_at(300 * k)  # the hall's lights are off at iteration 300
         a = tiny.render(poses, light=light, with_range=True)
         b = gl.render(poses, light=light, with_range=True)
@@ -77,5 +78,5 @@ def test_gl_is_deterministic_and_validates(client):
         assert mean < 0.2 and frac < 0.005, (mean, frac)
     with pytest.raises(ValueError, match="shadow"):
         RenderSettings(renderer="gl", light={"shadow": True})
-    with pytest.raises(ValueError, match="renderer must be"):
+    with pytest.raises(ValueError, match="renderer: expected one of tiny, gl"):
         RenderSettings(renderer="vulkan")

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from twin.geometry import make_pose, pose_from_tu
-from twin.metrics import converged, error_dict, max_deviation, trajectory_area, trajectory_length
+from twin.metrics import converged, max_deviation, trajectory_area, trajectory_length
+from twin.records import PoseError
 
 
 def test_straight_path_has_zero_area_and_length_of_line():
@@ -22,8 +23,8 @@ def test_semicircle_area():
 
 def test_error_and_cs():
     Td = make_pose(t=[1, 2, 3])
-    e = error_dict(Td @ pose_from_tu([0.003, 0, -0.004], [0, 0.5, 0]), Td)
-    assert e["t_norm_mm"] == pytest.approx(5.0) and e["r_deg"][1] == pytest.approx(0.5)
+    e = PoseError.between(Td @ pose_from_tu([0.003, 0, -0.004], [0, 0.5, 0]), Td)
+    assert e.t_norm_mm == pytest.approx(5.0) and e.r_deg[1] == pytest.approx(0.5)
     assert converged(e)
-    assert not converged(error_dict(Td @ pose_from_tu([0.011, 0, 0], [0, 0, 0]), Td))
-    assert not converged(error_dict(Td @ pose_from_tu([0, 0, 0], [0, 1.01, 0]), Td))
+    assert not converged(PoseError.between(Td @ pose_from_tu([0.011, 0, 0], [0, 0, 0]), Td))
+    assert not converged(PoseError.between(Td @ pose_from_tu([0, 0, 0], [0, 1.01, 0]), Td))

@@ -180,12 +180,12 @@ def test_start_configuration_refusals(robot, client):
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.4, 0.4, 0.05], physicsClientId=client)
     table = p.createMultiBody(0, col, basePosition=[0.7, 0.0, 0.20], physicsClientId=client)
     try:
-        with pytest.raises(StartPoseError, match="collision between camera_body and table") as e:
+        with pytest.raises(StartPoseError, match="collision: camera_body with table") as e:
             solve_start_configuration(robot, q_star, [0.0, 0.0, 0.1], [0.0, 0.0, 0.0], SafetyConfig(),
                                       obstacles={"table": table})
         assert e.value.violation.kind == "collision"
     finally:
         p.removeBody(table, physicsClientId=client)
-    with pytest.raises(StartPoseError, match="joint_limit: joint_3"):
+    with pytest.raises(StartPoseError, match="joint limit: joint_3 at 135.0°"):
         solve_start_configuration(robot, np.radians([0, 0, 135, 90, 60, 0]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                                   SafetyConfig(joint_margin_deg=30.0))

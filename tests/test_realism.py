@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from twin.analytic import LensImage
+from twin.records import LensImage
 from twin.calib import load_rig
 from twin.camera import UnifiedCamera
 from twin.realism import PRESETS, SensorConfig, SensorModel, defocus_kernel, preset, vignetting_law
@@ -72,7 +72,7 @@ def test_defaults_are_ideal_and_presets_round_trip():
     ],
 )
 def test_from_dict_errors_name_the_field(d, field):
-    with pytest.raises(ValueError, match=rf"^{field}: "):
+    with pytest.raises(ValueError, match=rf"^{field}(\[\d\])?: "):
         SensorConfig.from_dict(d)
 
 

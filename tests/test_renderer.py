@@ -12,15 +12,9 @@ from scipy.spatial.transform import Rotation
 
 from twin.calib import load_rig
 from twin.geometry import make_pose, pose_from_tu
-from twin.world.renderer import (
-    _view_matrix,
-    DHRenderer,
-    LightSettings,
-    ParallelDHRenderer,
-    RenderSettings,
-    lens_pose_list,
-    plan_lens,
-)
+from twin.world.assembly import ParallelDHRenderer
+from twin.world.renderer import DHRenderer, _view_matrix, plan_lens
+from twin.world.settings import LightSettings, RenderSettings
 from twin.world.client import camera_image, connect_direct, disconnect
 from twin.world.scenes import add_textured_body, build_scene
 
@@ -384,7 +378,7 @@ def _render_lab(args):
 
             rb = A0509.load(cid, T_world_base=sc.T_world_base)
             rb.set_joint_positions(rb.named_configuration("ready"))
-            poses = lens_pose_list(rb)
+            poses = rb.lens_pose_list()
         else:
             T_wf = pose_from_tu(0.5 * (sc.free_box[0] + sc.free_box[1]), [0, 90, 0])
             poses = [T_wf @ T for T in rig.T_flange_camera]
@@ -421,7 +415,7 @@ def test_parallel_workers_bit_identical_to_single_process(client):
             sc.set_time(t_s)
             if robot is not None:
                 robot.set_joint_positions(robot.named_configuration("ready") + 0.05 * k)
-                poses = lens_pose_list(robot)
+                poses = robot.lens_pose_list()
             else:
                 T_wf = pose_from_tu(0.5 * (sc.free_box[0] + sc.free_box[1]) + [0.0, 0.05 * k, 0.0], [0, 90, 0])
                 poses = [T_wf @ T for T in rig.T_flange_camera]

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from twin.apps.run import execute
+from twin.rundir import read_summary
 from twin.runfile import load_run, runs_dir
 
 
@@ -21,21 +22,21 @@ def test_replay_1_dhpvs_converges_headless(tmp_path):
     r = subprocess.run([sys.executable, "-m", "twin.cli", "replay", "1", "--method", "dhpvs", "--width", "64",
                         "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    s = json.loads((out / "exp1-dhpvs" / "summary.json").read_text())
-    assert s["outcome"] == "converged" and s["converged"]
-    assert s["final_error"]["t_norm_mm"] < 10 and s["final_error"]["r_norm_deg"] < 1
-    assert s["plant"] == "arm" and s["configuration"]["world"]["render"]["pybullet_renderer"] == "ER_TINY_RENDERER"
+    s = read_summary(out / "exp1-dhpvs")
+    assert s.outcome == "converged" and s.converged
+    assert s.final_error.t_norm_mm < 10 and s.final_error.r_norm_deg < 1
+    assert s.plant == "arm" and s.configuration["world"]["render"]["pybullet_renderer"] == "ER_TINY_RENDERER"
     assert "| exp1 | dhpvs | converged |" in (out / "replay.md").read_text()
     rerun_verify(out / "exp1-dhpvs" / "recording.rrd")
 
 
 def test_arm_run_is_deterministic(tmp_path):
     spec = load_run(runs_dir() / "real" / "exp2.yaml")
-    spec = spec.with_overrides(width=48, loop=dict(spec.loop, max_iterations=12))
+    spec = spec.with_fields({"camera.width": 48, "loop.max_iterations": 12})
     a = execute(spec, "dhpvs", tmp_path / "a", record=False, progress=False)
     b = execute(spec, "dhpvs", tmp_path / "b", record=False, progress=False)
     ta, tb = np.load(tmp_path / "a" / "trace.npz"), np.load(tmp_path / "b" / "trace.npz")
-    assert a["iterations"] == b["iterations"] == 12
+    assert a.iterations == b.iterations == 12
     for k in ("T_world_rig", "q", "v_rig", "cost"):
         assert np.array_equal(ta[k], tb[k]), k
 

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from twin.servo import StepRecord
+from twin.records import PoseError, StepRecord
 from twin.sinks.rerun_sink import RerunSink
 
 
@@ -19,7 +19,7 @@ def _info():
 
 def _record(i):
     img = np.full((32, 32), 100.0 + i, np.float32)
-    return StepRecord(iteration=i, time_s=i / 30, T_world_rig=np.eye(4), error={"t_mm": [0, 0, 0], "r_deg": [0, 0, 0]},
+    return StepRecord(iteration=i, time_s=i / 30, T_world_rig=np.eye(4), error=PoseError((0, 0, 0), (0, 0, 0), 0.0, 0.0),
                       cost=float(i), cond=1.5, v_rig=np.zeros(6), images=[img, img])
 
 

@@ -13,7 +13,7 @@ def test_six_real_experiments_parse():
     assert [p.stem for p in REAL] == [f"exp{i}" for i in range(1, 7)]
     specs = [load_run(p) for p in REAL]
     assert specs[0].displacement.t_m == (0.076, 0.019, 0.001)
-    assert specs[4].scene == "lab_people" and specs[5].scene == "hall"
+    assert specs[4].scene.name == "lab_people" and specs[5].scene.name == "hall"
     assert len(specs[5].events) == 4
     assert specs[1].paper["hpvs-c1"]["outcome"] == "violation"
 
@@ -31,7 +31,7 @@ BAD = [
     (["plant", "kind"], "boat", r"plant\.kind"),
     (["plant", "desired_joints_deg"], [0, 0, 0], r"plant\.desired_joints_deg.*6 numbers"),
     (["methods"], ["dhpvs", "ibvs"], r"methods\[1\]"),
-    (["camera", "width"], -5, r"camera\.width.*positive"),
+    (["camera", "width"], -5, r"camera\.width.*integer in \[8, 4096\]"),
     (["control", "gain"], 0, r"control.*gain"),
     (["control", "law"], "newton", r"control.*law"),
     (["loop", "max_iterations"], 2.5, r"loop\.max_iterations.*integer"),

@@ -8,8 +8,8 @@ import pybullet as p
 import pytest
 
 from twin.plants import ArmPlant
-from twin.safety import (DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor, Violation,
-                         bench_control_frame, derive_self_collision_exclusions)
+from twin.records import Violation
+from twin.safety import DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor, derive_self_collision_exclusions
 
 
 
@@ -263,9 +263,3 @@ def test_safety_config_validation():
     with pytest.raises(ValueError):
         SafetyConfig(self_collision_margin_m=-0.1)
 
-
-def test_bench_control_frame_runs():
-    out = bench_control_frame(n=10)
-    for k in ("physics_ms", "kinematic_ms", "jacobian_ms", "dls_ms", "check_full_ms", "check_substep_ms"):
-        assert 0.0 < out[k] < 100.0
-    assert out["substeps"] == 8

@@ -11,12 +11,13 @@ import time
 import numpy as np
 import pytest
 
-from twin.analytic import LensImage
+from twin.records import LensImage
 from twin.apps.run import execute
 from twin.control import ControlConfig, PhotometricServo
 from twin.calib import load_rig
 from twin.photometric import DHFeature, FeatureConfig
 from twin.plants import FreeFlyingPlant
+from twin.rundir import read_summary
 from twin.runfile import parse_run
 from twin.servo import LoopConfig, StopFlag, run_loop
 
@@ -42,8 +43,8 @@ def spec(**over):
 
 def test_converges_and_writes_summary(tmp_path):
     s = execute(spec(), "dhpvs", tmp_path / "run", record=True, progress=False)
-    assert s["outcome"] == "converged" and s["converged"]
-    assert s["final_error"]["t_norm_mm"] < 1.0 and s["final_error"]["r_norm_deg"] < 0.1
+    assert s.outcome == "converged" and s.converged
+    assert s.final_error.t_norm_mm < 1.0 and s.final_error.r_norm_deg < 0.1
     on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
     for key in ("experiment", "method", "plant", "scene", "outcome", "converged", "iterations", "final_error", "initial_error",
                 "trajectory_length_m", "trajectory_area_m2", "condition_number_mean", "violation", "wall_time_s",
@@ -55,7 +56,7 @@ def test_converges_and_writes_summary(tmp_path):
     assert all(tm[k] > 0 for k in ("acquire/render", "acquire/sensor", "control/feature_L", "control/solve", "plant"))
     assert tm["control/feature_L"] + tm["control/solve"] <= tm["control"] * 1.05 + 0.05
     tr = np.load(tmp_path / "run" / "trace.npz")
-    assert tr["T_world_rig"].shape == (s["iterations"], 4, 4)
+    assert tr["T_world_rig"].shape == (s.iterations, 4, 4)
     assert (tmp_path / "run" / "images" / "final.png").exists()
     subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify", str(tmp_path / "run" / "recording.rrd")],
                    check=True, capture_output=True)
@@ -65,17 +66,17 @@ def test_deterministic(tmp_path):
     a = execute(spec(), "hpvs-c1", tmp_path / "a", record=False, progress=False)
     b = execute(spec(), "hpvs-c1", tmp_path / "b", record=False, progress=False)
     ta, tb = np.load(tmp_path / "a" / "trace.npz"), np.load(tmp_path / "b" / "trace.npz")
-    assert a["iterations"] == b["iterations"]
+    assert a.iterations == b.iterations
     assert np.array_equal(ta["T_world_rig"], tb["T_world_rig"]) and np.array_equal(ta["v_rig"], tb["v_rig"])
 
 
 def test_max_iterations_and_local_minimum_outcomes(tmp_path):
     s = execute(spec(loop={"max_iterations": 5}), "dhpvs", tmp_path / "m", record=False, progress=False)
-    assert s["outcome"] == "max_iterations" and s["iterations"] == 5 and not s["converged"]
+    assert s.outcome == "max_iterations" and s.iterations == 5 and not s.converged
     # the rig moving slowly but steadily is not a stall: it runs out of iterations instead
     s = execute(spec(control={"gain": 0.3}, loop={"max_iterations": 40, "stall_window": 10, "stall_rel": 0.5}),
                 "dhpvs", tmp_path / "l", record=False, progress=False)
-    assert s["outcome"] == "max_iterations"
+    assert s.outcome == "max_iterations"
 
 
 def test_local_minimum_when_the_goal_image_cannot_be_matched():
@@ -122,15 +123,15 @@ def test_violation_outcome(tmp_path):
     desired = [a.image for a in world.render(rig.cameras, lens_poses(Td, rig.T_flange_camera))]
     res = run_loop(lambda i, t: world.render(rig.cameras, lens_poses(plant.rig_pose(), rig.T_flange_camera)), plant,
                    _servo(rig, desired), Td, LoopConfig(frame_period_s=1 / 30))
-    assert res.outcome == "violation" and res.violation["kind"] == "workspace"
-    assert "cell_box_x_min" in json.dumps(res.violation)
+    assert res.outcome == "violation" and res.violation.kind == "workspace"
+    assert res.violation.detail["bound"] == "cell_box_x_min"
 
 
 def test_stop_flag_interrupts_with_valid_outputs(tmp_path):
     stop = StopFlag()
     stop.set("SIGINT")
     s = execute(spec(), "dhpvs", tmp_path / "i", record=True, stop=stop, progress=False)
-    assert s["outcome"] == "interrupted" and "SIGINT" in s["reason"]
+    assert s.outcome == "interrupted" and "SIGINT" in s.reason
     assert json.loads((tmp_path / "i" / "summary.json").read_text())["outcome"] == "interrupted"
 
 
@@ -149,8 +150,8 @@ def test_sigint_mid_run_leaves_summary_and_verifiable_recording(tmp_path):
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr.decode()
-    s = json.loads((out / "summary.json").read_text())
-    assert s["outcome"] == "interrupted" and s["iterations"] > 0
+    s = read_summary(out)
+    assert s.outcome == "interrupted" and s.iterations > 0
     subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify", str(out / "recording.rrd")],
                    check=True, capture_output=True)
 
@@ -169,4 +170,4 @@ def test_skipping_the_unused_lens_does_not_change_hpvs(tmp_path):
     a = execute(spec(), "hpvs-c2", tmp_path / "rec", record=True, progress=False)
     b = execute(spec(), "hpvs-c2", tmp_path / "norec", record=False, progress=False)
     ta, tb = np.load(tmp_path / "rec" / "trace.npz"), np.load(tmp_path / "norec" / "trace.npz")
-    assert a["iterations"] == b["iterations"] and np.array_equal(ta["T_world_rig"], tb["T_world_rig"])
+    assert a.iterations == b.iterations and np.array_equal(ta["T_world_rig"], tb["T_world_rig"])

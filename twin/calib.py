@@ -7,7 +7,6 @@ Every error names the file and the field and says what was expected.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,15 +15,22 @@ from scipy.spatial.transform import Rotation
 
 from twin.camera import UnifiedCamera
 from twin.geometry import invert, make_pose, twist_transform
+from twin.validate import FieldError, InputError, choice, keys, located, number, sequence, text, vector
 from twin.yamlio import read_yaml
 
 _INTRINSIC_FIELDS = ("au", "av", "u0", "v0", "xi", "width", "height")
 _INTRINSIC_OPTIONAL = ("fov_deg",)
 #: xi above this is not a physical fisheye/catadioptric lens (the ONE X2 has 1.6).
 XI_MAX = 10.0
+#: Largest calibrated image side (px).
+SIZE_MAX = 16384
+#: Largest generalised focal length relative to the image width (a 191 deg ONE X2 lens: 0.79).
+FOCAL_MAX_PER_WIDTH = 20.0
+#: Largest lens offset from the flange (m).
+LEVER_MAX_M = 2.0
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InputError):
     """A calibration file is malformed; the message names the file and the field."""
 
 
@@ -70,73 +76,36 @@ def default_calib_path() -> Path:
     return Path(__file__).resolve().parent.parent / "calib" / "insta360_one_x2.yaml"
 
 
-def _err(path, field, msg) -> CalibrationError:
-    return CalibrationError(f"{path}: field '{field}': {msg}")
-
-
-def _number(path, field, value, *, integer=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        kind = "an integer" if integer else "a number"
-        raise _err(path, field, f"expected {kind}, got {type(value).__name__} {value!r}")
-    if integer and not float(value).is_integer():
-        raise _err(path, field, f"expected an integer, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise _err(path, field, f"expected a finite number, got {value!r}")
-    return int(value) if integer else float(value)
-
-
-def _vector(path, field, value, n) -> np.ndarray:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise _err(path, field, f"expected a list of {n} numbers, got {value!r}")
-    return np.array([_number(path, f"{field}[{i}]", v) for i, v in enumerate(value)])
-
-
-def _check_keys(path, field, d, required, optional=()) -> None:
-    if not isinstance(d, dict):
-        raise _err(path, field, f"expected a mapping, got {type(d).__name__}")
-    missing = [k for k in required if k not in d]
-    if missing:
-        raise _err(path, f"{field}.{missing[0]}" if field else missing[0], "missing")
-    extra = [k for k in d if k not in required and k not in optional]
-    if extra:
-        allowed = ", ".join((*required, *optional))
-        raise _err(path, f"{field}.{extra[0]}" if field else extra[0], f"unknown field (allowed: {allowed})")
-
-
-def _parse_camera(path, field, d) -> UnifiedCamera:
-    _check_keys(path, field, d, _INTRINSIC_FIELDS, _INTRINSIC_OPTIONAL)
-    vals = {k: _number(path, f"{field}.{k}", d[k], integer=k in ("width", "height")) for k in _INTRINSIC_FIELDS}
-    for k in ("au", "av"):
-        if vals[k] <= 0:
-            raise _err(path, f"{field}.{k}", f"expected > 0 (px), got {vals[k]}")
+def _parse_camera(field, d) -> UnifiedCamera:
+    keys(d, field, _INTRINSIC_FIELDS, _INTRINSIC_OPTIONAL)
+    vals = {}
     for k in ("width", "height"):
-        if vals[k] <= 0:
-            raise _err(path, f"{field}.{k}", f"expected a positive image size (px), got {vals[k]}")
-    if not 0.0 <= vals["xi"] <= XI_MAX:
-        raise _err(path, f"{field}.xi", f"expected 0 <= xi <= {XI_MAX}, got {vals['xi']}")
+        vals[k] = number(d[k], f"{field}.{k}", lo=8, hi=SIZE_MAX, integer=True, unit="px")
+    for k in ("au", "av"):
+        vals[k] = number(d[k], f"{field}.{k}", lo=0.0, lo_open=True, hi=FOCAL_MAX_PER_WIDTH * vals["width"],
+                         unit=f"px, at most {FOCAL_MAX_PER_WIDTH:g} x width")
+    vals["xi"] = number(d["xi"], f"{field}.xi", lo=0.0, hi=XI_MAX)
     for k, size in (("u0", "width"), ("v0", "height")):
-        if not -0.5 <= vals[k] <= vals[size] - 0.5:
-            raise _err(path, f"{field}.{k}", f"principal point outside the image [-0.5, {vals[size] - 0.5}], got {vals[k]}")
-    fov = _number(path, f"{field}.fov_deg", d.get("fov_deg", 191.0))
-    if not 0.0 < fov < 360.0:
-        raise _err(path, f"{field}.fov_deg", f"expected 0 < fov_deg < 360, got {fov}")
+        vals[k] = number(d[k], f"{field}.{k}", lo=-0.5, hi=vals[size] - 0.5, unit="px, inside the image")
+    fov = number(d.get("fov_deg", 191.0), f"{field}.fov_deg", lo=0.0, lo_open=True, hi=360.0, hi_open=True, unit="deg")
     return UnifiedCamera(**vals, fov_deg=fov)
 
 
-def _parse_pose(path, field, d) -> np.ndarray:
-    _check_keys(path, field, d, ("translation_m",), ("quaternion_xyzw", "thetau_deg"))
-    t = _vector(path, f"{field}.translation_m", d["translation_m"], 3)
+def _parse_pose(field, d) -> np.ndarray:
+    keys(d, field, ("translation_m",), ("quaternion_xyzw", "thetau_deg"))
+    t = np.array(vector(d["translation_m"], f"{field}.translation_m", 3, lo=-LEVER_MAX_M, hi=LEVER_MAX_M, unit="m"))
     has_q, has_tu = "quaternion_xyzw" in d, "thetau_deg" in d
     if has_q == has_tu:
-        raise _err(path, field, "expected exactly one of 'quaternion_xyzw' and 'thetau_deg'")
+        raise FieldError(field, "exactly one of 'quaternion_xyzw' and 'thetau_deg'")
     if has_q:
-        q = _vector(path, f"{field}.quaternion_xyzw", d["quaternion_xyzw"], 4)
+        q = np.array(vector(d["quaternion_xyzw"], f"{field}.quaternion_xyzw", 4, lo=-1.0, hi=1.0))
         n = np.linalg.norm(q)
         if abs(n - 1.0) > 1e-6:
-            raise _err(path, f"{field}.quaternion_xyzw", f"expected a unit quaternion (x, y, z, w), norm is {n:.9f}")
+            raise FieldError(f"{field}.quaternion_xyzw", f"a unit quaternion (x, y, z, w); its norm is {n:.9f}")
         R = Rotation.from_quat(q / n)
     else:
-        R = Rotation.from_rotvec(np.radians(_vector(path, f"{field}.thetau_deg", d["thetau_deg"], 3)))
+        R = Rotation.from_rotvec(np.radians(vector(d["thetau_deg"], f"{field}.thetau_deg", 3, lo=-360.0, hi=360.0,
+                                                   unit="deg")))
     return make_pose(R, t)
 
 
@@ -155,24 +124,26 @@ def load_rig(path=None, width=None) -> DHRig:
     """
     path = Path(path) if path is not None else default_calib_path()
     doc = read_yaml(path, "calibration file", CalibrationError)
-    _check_keys(path, "", doc, ("format", "lenses"), ("name", "rig_frame"))
-    if doc["format"] != "twin-dh-rig/1":
-        raise _err(path, "format", f"expected 'twin-dh-rig/1', got {doc['format']!r}")
-    if doc.get("rig_frame", "flange") != "flange":
-        raise _err(path, "rig_frame", f"expected 'flange', got {doc['rig_frame']!r}")
-    lenses = doc["lenses"]
-    if not isinstance(lenses, list) or len(lenses) != 2:
-        raise _err(path, "lenses", f"expected a list of exactly 2 lenses (c1, c2), got {lenses!r:.80}")
-    cams, poses, names = [], [], []
-    for i, lens in enumerate(lenses):
-        f = f"lenses[{i}]"
-        _check_keys(path, f, lens, ("intrinsics", "T_flange_lens"), ("name",))
-        names.append(str(lens.get("name", f"c{i + 1}")))
-        cams.append(_parse_camera(path, f"{f}.intrinsics", lens["intrinsics"]))
-        poses.append(_parse_pose(path, f"{f}.T_flange_lens", lens["T_flange_lens"]))
+    try:
+        keys(doc, "", ("format", "lenses"), ("name", "rig_frame"))
+        choice(doc["format"], "format", ("twin-dh-rig/1",))
+        choice(doc.get("rig_frame", "flange"), "rig_frame", ("flange",))
+        text(doc.get("name", ""), "name", max_len=200)
+        lenses = sequence(doc["lenses"], "lenses", min_len=2, max_len=2)
+        cams, poses, names = [], [], []
+        for i, lens in enumerate(lenses):
+            f = f"lenses[{i}]"
+            keys(lens, f, ("intrinsics", "T_flange_lens"), ("name",))
+            names.append(text(lens.get("name", f"c{i + 1}"), f"{f}.name", max_len=32, allow_empty=False))
+            cams.append(_parse_camera(f"{f}.intrinsics", lens["intrinsics"]))
+            poses.append(_parse_pose(f"{f}.T_flange_lens", lens["T_flange_lens"]))
+    except FieldError as exc:
+        raise located(CalibrationError, path, exc.field, exc.detail) from None
     rig = DHRig(tuple(cams), tuple(poses), tuple(names), str(path))
     if width is not None:
-        if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width <= 0:
-            raise CalibrationError(f"{path}: width: expected a positive integer (px per lens), got {width!r}")
+        try:
+            width = number(width, "width", lo=8, hi=4096, integer=True, unit="px per lens")
+        except FieldError as exc:
+            raise CalibrationError(f"{path}: working {exc}") from None
         rig = rig.scaled(int(width))
     return rig

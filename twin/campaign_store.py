@@ -27,7 +27,9 @@ import sqlite3
 import time
 from pathlib import Path
 
-from twin.sinks.summary import json_default
+from twin.records import RunSummary
+from twin.validate import InputError
+from twin.rundir import json_default
 
 DB_NAME = "results.sqlite"
 
@@ -66,9 +68,8 @@ METRIC_COLUMNS = ("run_id", "status", "outcome", "cs", "tl_m", "ta_m2", "cn_mean
                   "final_t_mm", "final_r_deg", "initial_t_mm", "initial_r_deg")
 
 
-class CampaignStoreError(RuntimeError):
+class CampaignStoreError(InputError):
     """The results directory cannot be used as asked (exists without --resume, other config...)."""
-
 
 
 
@@ -193,21 +194,24 @@ class CampaignStore:
         return self.conn.execute("SELECT COUNT(*) FROM runs WHERE status = ?", (status,)).fetchone()[0]
 
     # -- writing (the campaign's parent process only) ----------------------------------------
-    def record_done(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, summary: dict) -> None:
+    def record_done(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, summary: RunSummary) -> None:
         """Commit one finished run (one transaction)."""
-        fe = summary.get("final_error") or {}
-        ie = summary.get("initial_error") or {}
+        fe, ie = summary.final_error, summary.initial_error
         row = dict(
             run_id=run_id, seq=seq, pose=pose, difficulty=difficulty, method=method, status="done",
-            outcome=summary.get("outcome"), cs=int(bool(summary.get("converged"))),
-            tl_m=summary.get("trajectory_length_m"), ta_m2=summary.get("trajectory_area_m2"),
-            cn_mean=summary.get("condition_number_mean"), cn_start=summary.get("condition_number_start"),
-            iterations=summary.get("iterations"), final_t_mm=fe.get("t_norm_mm"), final_r_deg=fe.get("r_norm_deg"),
-            initial_t_mm=ie.get("t_norm_mm"), initial_r_deg=ie.get("r_norm_deg"),
-            wall_time_s=summary.get("wall_time_s"), finished_at=_now(),
-            summary_json=json.dumps(summary, default=json_default, allow_nan=True), error=None,
+            outcome=summary.outcome, cs=int(bool(summary.converged)),
+            tl_m=summary.trajectory_length_m, ta_m2=summary.trajectory_area_m2,
+            cn_mean=summary.condition_number_mean, cn_start=summary.condition_number_start,
+            iterations=summary.iterations, final_t_mm=fe.t_norm_mm, final_r_deg=fe.r_norm_deg,
+            initial_t_mm=None if ie is None else ie.t_norm_mm, initial_r_deg=None if ie is None else ie.r_norm_deg,
+            wall_time_s=summary.wall_time_s, finished_at=_now(),
+            summary_json=json.dumps(summary.to_dict(), default=json_default, allow_nan=True), error=None,
         )
         self._write(row)
+
+    def summary(self, row: dict) -> RunSummary:
+        """The RunSummary of a 'done' row (RecordError if its summary does not follow the schema)."""
+        return RunSummary.from_dict(json.loads(row["summary_json"]))
 
     def record_error(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, error: str) -> None:
         """Commit a run that raised; ``--resume`` runs it again."""

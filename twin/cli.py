@@ -1,7 +1,9 @@
-"""The `twin` command line (floor 7): argument parsing only, one function per verb.
+"""The `twin` command line: argument parsing only, one function per verb.
 
-Exit codes: 0 whenever a run executed, whatever its outcome; 2 with a one-line reason for bad
-input (malformed run or calibration file, unreachable start, unknown experiment...).
+Every flag is checked here, at the edge (types with ranges; numbers finite); run files and the
+other inputs are checked by their loaders. Exit codes: 0 whenever a run executed, whatever its
+outcome; 2 with a one-line reason for bad input (a malformed file names the file and the field; a
+flag names the flag); 130 / 143 when interrupted by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -22,6 +24,17 @@ LAZY = {
     "plan-desired": "twin.apps.plan_desired:plan_desired_command",
 }
 
+from twin.apps.cliutil import Finite, fail, input_errors  # noqa: E402
+from twin.photometric import METHODS as METHOD_NAMES  # noqa: E402
+from twin.realism import PRESETS  # noqa: E402
+from twin.runfile import SCENES, WIDTH_RANGE  # noqa: E402
+from twin.world.settings import RENDERERS  # noqa: E402
+
+PRESETS = tuple(PRESETS)
+WIDTH = click.IntRange(*WIDTH_RANGE)
+SEED = click.IntRange(0, 2**63 - 1)
+ITERATIONS = click.IntRange(1, 1_000_000)
+
 
 class LazyGroup(click.Group):
     def list_commands(self, ctx):
@@ -33,28 +46,13 @@ class LazyGroup(click.Group):
             return getattr(__import__(mod, fromlist=[attr]), attr)
         return super().get_command(ctx, name)
 
-
-def fail(msg: str):
-    """Bad input: one line on stderr, exit code 2, no traceback."""
-    click.echo(f"twin: error: {msg}", err=True)
-    sys.exit(2)
-
-
-def input_errors():
-    from twin.apps.run import StartError
-    from twin.calib import CalibrationError
-    from twin.runfile import RunFileError
-
-    from twin.world.gl_renderer import GLUnavailable
-
-    errs = [RunFileError, CalibrationError, StartError, FileNotFoundError, GLUnavailable]
-    try:
-        from twin.plants import StartPoseError
-
-        errs.append(StartPoseError)
-    except ImportError:
-        pass
-    return tuple(errs)
+    def main(self, *args, **kwargs):
+        kwargs.setdefault("standalone_mode", True)
+        try:
+            return super().main(*args, **kwargs)
+        except KeyboardInterrupt:  # pragma: no cover - outside a run's signal handling
+            click.echo("twin: interrupted", err=True)
+            sys.exit(130)
 
 
 @click.group(cls=LazyGroup)
@@ -65,17 +63,18 @@ def cli():
 
 @cli.command()
 @click.argument("which")
-@click.option("--method", default="all", type=click.Choice(["dhpvs", "hpvs-c1", "hpvs-c2", "all"]), show_default=True)
-@click.option("--width", type=int, default=None, help="px per lens (default: the run file's)")
-@click.option("--max-iter", type=int, default=None, help="iteration budget (default: the run file's)")
+@click.option("--method", default="all", type=click.Choice([*METHOD_NAMES, "all"]), show_default=True)
+@click.option("--width", type=WIDTH, default=None, help="px per lens (default: the run file's)")
+@click.option("--max-iter", type=ITERATIONS, default=None, help="iteration budget (default: the run file's)")
 @click.option("--out", default="out/replay", show_default=True, type=click.Path(file_okay=False))
 @click.option("--no-record", is_flag=True, help="skip the Rerun recording")
-@click.option("--preset", type=click.Choice(["ideal", "realistic"]), default=None,
-              help="sensor realism preset (default: the run file's; the real experiments use 'realistic')")
-@click.option("--render-workers", type=click.IntRange(0, 2), default=0, show_default=True,
-              help="2: render the two lenses in two worker processes (~1.6x faster; the same trajectory as one process)")
-@click.option("--seed", type=int, default=None, help="sensor-noise seed (default: the run file's, 0)")
-@click.option("--renderer", type=click.Choice(["tiny", "gl"]), default=None,
+@click.option("--preset", type=click.Choice(PRESETS), default=None,
+              help="sensor realism preset, replacing the run file's sensor section (the real experiments use "
+                   "'realistic')")
+@click.option("--render-workers", type=click.Choice(["0", "2"]), default="0", show_default=True,
+              help="2: render the two lenses in two worker processes (the same trajectory as one process)")
+@click.option("--seed", type=SEED, default=None, help="sensor-noise seed (default: the run file's, 0)")
+@click.option("--renderer", type=click.Choice(RENDERERS), default=None,
               help="tiny: PyBullet's TinyRenderer (default); gl: the same world drawn with OpenGL, ~3x faster, "
                    "the same images but at a few edge pixels (needs pip install 'twin[gl]' and EGL)")
 def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer):
@@ -84,25 +83,28 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
 
     try:
         replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset,
-                    render_workers=render_workers, seed=seed, renderer=renderer)
+                    render_workers=int(render_workers), seed=seed, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))
 
 
 @cli.command()
-@click.option("--displacement", nargs=6, type=float, required=True, help="tx ty tz (m) rx ry rz (theta*u, deg): start in desired rig frame")
+@click.option("--displacement", nargs=6, type=Finite(), required=True,
+              help="tx ty tz (m) rx ry rz (theta*u, deg): start in desired rig frame")
 @click.option("--plant", default="arm", type=click.Choice(["arm", "free"]), show_default=True)
-@click.option("--scene", default="lab", show_default=True)
-@click.option("--desired-joints", nargs=6, type=float, default=None, help="q* (deg) for the arm; default 'ready'")
-@click.option("--desired-pose", nargs=6, type=float, default=None, help="x y z (m) rx ry rz (deg): T_world_rig* for --plant free")
-@click.option("--method", default="dhpvs", type=click.Choice(["dhpvs", "hpvs-c1", "hpvs-c2"]), show_default=True)
-@click.option("--width", type=int, default=160, show_default=True)
-@click.option("--max-iter", type=int, default=None)
-@click.option("--gain", type=float, default=None, help="lambda (1/s)")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--scene", default="lab", show_default=True, type=click.Choice(SCENES))
+@click.option("--desired-joints", nargs=6, type=Finite(), default=None, help="q* (deg) for the arm; default 'ready'")
+@click.option("--desired-pose", nargs=6, type=Finite(), default=None,
+              help="x y z (m) rx ry rz (deg): T_world_rig* for --plant free; default: the rig pose of the arm's "
+                   "'ready' configuration on the scene's mount, or the centre of the scene's first free box")
+@click.option("--method", default="dhpvs", type=click.Choice(METHOD_NAMES), show_default=True)
+@click.option("--width", type=WIDTH, default=160, show_default=True)
+@click.option("--max-iter", type=ITERATIONS, default=None)
+@click.option("--gain", type=Finite(0.0, 1e4, lo_open=True), default=None, help="lambda (1/s)")
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--out", default="out/servo", show_default=True, type=click.Path(file_okay=False))
 @click.option("--no-record", is_flag=True)
-@click.option("--renderer", type=click.Choice(["tiny", "gl"]), default="tiny", show_default=True,
+@click.option("--renderer", type=click.Choice(RENDERERS), default="tiny", show_default=True,
               help="see 'twin replay --help'")
 def servo(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out, no_record,
           renderer):
@@ -110,17 +112,18 @@ def servo(displacement, plant, scene, desired_joints, desired_pose, method, widt
     from twin.apps.replay import servo_main
 
     try:
-        servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,
-                   record=not no_record, renderer=renderer)
+        servo_main(displacement, plant, scene, desired_joints or None, desired_pose or None, method, width, max_iter,
+                   gain, seed, out, record=not no_record, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))
 
 
 @cli.command()
 @click.option("--out", default="bench-out/bench.json", show_default=True, type=click.Path(dir_okay=False))
-@click.option("--section", "sections", multiple=True, help="sections to run (default all)")
+@click.option("--section", "sections", multiple=True, type=click.Choice(["control", "render", "arm", "replay"]),
+              help="sections to run (default all)")
 @click.option("--quick", is_flag=True, help="few repetitions (smoke test)")
-@click.option("--renderer", "renderers", multiple=True, type=click.Choice(["tiny", "gl"]),
+@click.option("--renderer", "renderers", multiple=True, type=click.Choice(RENDERERS),
               help="renderers to measure in the render and replay sections (default: tiny, and gl where available)")
 def bench(out, sections, quick, renderers):
     """Measure the twin's speeds and write a JSON results file."""
@@ -129,18 +132,17 @@ def bench(out, sections, quick, renderers):
 
     from twin.apps.bench import SECTIONS, run_bench
 
-    sections = sections or tuple(SECTIONS)
-    for s in sections:
-        if s not in SECTIONS:
-            fail(f"--section: expected one of {', '.join(SECTIONS)}, got {s!r}")
-    if "gl" in renderers:
-        from twin.world.gl_renderer import GLTiles, GLUnavailable
+    try:
+        if "gl" in renderers:
+            from twin.world.gl_renderer import GLTiles, GLUnavailable
 
-        try:
-            GLTiles.check()
-        except GLUnavailable as exc:
-            fail(f"--renderer gl: {exc}")
-    res = run_bench(sections, Path(out), quick=quick, renderers=renderers or None)
+            try:
+                GLTiles.check()
+            except GLUnavailable as exc:
+                fail(f"--renderer gl: {exc}")
+        res = run_bench(sections or tuple(SECTIONS), Path(out), quick=quick, renderers=renderers or None)
+    except input_errors() as exc:
+        fail(str(exc))
     click.echo(json.dumps(res, indent=2))
     click.echo(f"wrote {out}")
 

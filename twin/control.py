@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from twin.photometric import DHFeature
+from twin.validate import choice, number
 
 LAWS = ("gn", "lm")
 L_AT = ("current", "desired", "mean")
@@ -49,14 +50,10 @@ class ControlConfig:
     L_at: str = "current"
 
     def __post_init__(self):
-        if self.law not in LAWS:
-            raise ValueError(f"law: expected one of {LAWS}, got {self.law!r}")
-        if self.L_at not in L_AT:
-            raise ValueError(f"L_at: expected one of {L_AT}, got {self.L_at!r}")
-        if not (np.isfinite(self.gain) and self.gain > 0):
-            raise ValueError(f"gain: expected a positive number, got {self.gain!r}")
-        if not (np.isfinite(self.mu) and self.mu >= 0):
-            raise ValueError(f"mu: expected a non-negative number, got {self.mu!r}")
+        choice(self.law, "law", LAWS)
+        choice(self.L_at, "L_at", L_AT)
+        object.__setattr__(self, "gain", number(self.gain, "gain", lo=0.0, lo_open=True, hi=1e4, unit="1/s"))
+        object.__setattr__(self, "mu", number(self.mu, "mu", lo=0.0, hi=1e6))
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -14,26 +14,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from twin.geometry import pose_error
+from twin.records import PoseError
 
 CS_T_M = 0.01
 CS_R_DEG = 1.0
 
 
-def error_dict(T_world_current, T_world_desired) -> dict:
-    """Pose error as summaries report it: the current rig pose in the desired rig frame."""
-    t, r = pose_error(T_world_current, T_world_desired)
-    return {
-        "t_mm": [float(x) for x in 1000 * t],
-        "r_deg": [float(x) for x in r],
-        "t_norm_mm": float(1000 * np.linalg.norm(t)),
-        "r_norm_deg": float(np.linalg.norm(r)),
-    }
-
-
-def converged(err: dict) -> bool:
+def converged(err: PoseError) -> bool:
     """The paper's CS criterion (< 1 cm and < 1 deg)."""
-    return err["t_norm_mm"] < 1000 * CS_T_M and err["r_norm_deg"] < CS_R_DEG
+    return err.t_norm_mm < 1000 * CS_T_M and err.r_norm_deg < CS_R_DEG
 
 
 def trajectory_length(points) -> float:

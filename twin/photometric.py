@@ -7,7 +7,7 @@ Interaction matrix (eqs. 12-19), per lens i and pixel:
 HPVS_c1 / HPVS_c2 use one lens's rows only, still expressed in the rig frame.
 
 Layout: the interaction matrix is kept transposed, ``LT`` of shape (6, N) float32, so that the
-6x6 normal equations are two contiguous BLAS calls (see facts/toolchain.md).
+6x6 normal equations are two contiguous BLAS calls (5-9x faster than a least-squares solve on N x 6).
 """
 
 from __future__ import annotations
@@ -19,11 +19,17 @@ import numpy as np
 
 from twin.camera import DEFAULT_BORDER_PX, UnifiedCamera, point_interaction_rows
 from twin.geometry import invert, twist_transform
+from twin.validate import number
 
 #: ViSP's 7-tap derivative filter (used by the paper's code): correlation kernel for I[-3..+3].
 DERIVATIVE_7TAP = np.array([-112.0, -913.0, -2047.0, 0.0, 2047.0, 913.0, 112.0]) / 8418.0
 
 METHODS = ("dhpvs", "hpvs-c1", "hpvs-c2")
+
+#: Largest pre-blur (px): beyond it an image has no structure left at the working widths.
+BLUR_MAX_PX = 20.0
+#: Largest mask border (px).
+BORDER_MAX_PX = 64
 
 
 def lenses_of(method: str) -> tuple[int, ...]:
@@ -50,12 +56,11 @@ class FeatureConfig:
     rho_m: float = 1.0
 
     def __post_init__(self):
-        if not (np.isfinite(self.blur_sigma_px) and self.blur_sigma_px >= 0):
-            raise ValueError(f"blur_sigma_px: expected a non-negative number, got {self.blur_sigma_px!r}")
-        if isinstance(self.border_px, bool) or not isinstance(self.border_px, int) or self.border_px < 0:
-            raise ValueError(f"border_px: expected a non-negative integer, got {self.border_px!r}")
-        if not (np.isfinite(self.rho_m) and self.rho_m > 0):
-            raise ValueError(f"rho_m: expected a positive range in m, got {self.rho_m!r}")
+        object.__setattr__(self, "blur_sigma_px", number(self.blur_sigma_px, "blur_sigma_px", lo=0.0, hi=BLUR_MAX_PX,
+                                                         unit="px"))
+        object.__setattr__(self, "border_px", number(self.border_px, "border_px", lo=0, hi=BORDER_MAX_PX, integer=True,
+                                                     unit="px"))
+        object.__setattr__(self, "rho_m", number(self.rho_m, "rho_m", lo=0.0, lo_open=True, hi=100.0, unit="m"))
 
     def to_dict(self) -> dict:
         return asdict(self)

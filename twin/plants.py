@@ -1,4 +1,4 @@
-"""Plants: what moves the rig when the servo law commands a twist (issue #4).
+"""Plants: what moves the rig when the servo law commands a twist.
 
 A plant takes a rig twist ``v_rig`` (the rig frame is the flange frame, as in the paper; the twist is
 expressed in the rig frame, linear part first, twin/geometry.py) and a frame period ``dt``, moves,
@@ -23,9 +23,11 @@ from typing import Protocol
 import numpy as np
 
 from twin.geometry import pose_from_tu, se3_exp, se3_log
-from twin.safety import SafetyConfig, SafetyMonitor, Violation, cell_box_margin, empty_margins
+from twin.records import Violation, cell_box_margin
+from twin.safety import SafetyConfig, SafetyMonitor, empty_margins
+from twin.validate import InputError
 
-#: Joint acceleration limits of the A0509 controller (C1/C2, facts/a0509.md): 360 deg/s^2 (J1-J3),
+#: Joint acceleration limits of the A0509 controller (robots/a0509/README.md): 360 deg/s^2 (J1-J3),
 #: 720 deg/s^2 (J4-J6). Used by ArmPlant only when ``accel_limits="controller"``.
 A0509_ACCEL_LIMITS = np.radians([360.0, 360.0, 360.0, 720.0, 720.0, 720.0])
 
@@ -110,15 +112,9 @@ class FreeFlyingPlant:
             self._T = self._T @ se3_exp(np.asarray(v_rig, dtype=float) * float(dt))
             self._time += float(dt)
             self._margins = self._compute_margins()
-            m, face = self._margins["cell_box_margin_m"], self._margins["cell_box_bound"]
-            if m < 0:
-                k = "xyz".index(face[0])
-                lim = self._box_lo[k] if face.endswith("min") else self._box_hi[k]
-                self._violation = Violation(
-                    kind="workspace", iteration=int(iteration), time=self._time,
-                    detail={"bound": f"cell_box_{face}", "value": float(self._T[k, 3]), "limit": float(lim),
-                            "by": -m, "rig_origin": self._T[:3, 3].tolist()},
-                    q=None, T_world_flange=self._T.tolist())
+            if self._box_lo is not None:
+                self._violation = Violation.cell_box(self._T[:3, 3], self._box_lo, self._box_hi, iteration, self._time,
+                                                     T_world_flange=self._T.tolist())
         return StepResult(self._T.copy(), None, self._violation, dict(self._margins), time=self._time)
 
 
@@ -154,7 +150,7 @@ def dls_joint_velocities(J, v_world, velocity_limits=None, lambda0: float = DLS_
 
 
 class ArmPlant:
-    """The A0509 moving the rig, in a PyBullet client (issue #4, items 2-3).
+    """The A0509 moving the rig, in a PyBullet client.
 
     Per camera frame: ``v_world = [R v; R w]`` with ``R = R_world_flange`` (the flange twist re-expressed
     in the world frame, same reference point: the flange origin), ``qdot`` by
@@ -177,6 +173,8 @@ class ArmPlant:
         frame_period_s: default dt of :meth:`step` (the ONE X2 streams at 30 Hz at most).
         physics_hz: substep rate; substeps = round(dt * physics_hz) (8 at 1/30 s); the physics time
             step is dt / substeps (1/240 s at 30 Hz; reset when a frame period is not a multiple).
+        substeps: substeps per camera frame, instead of ``physics_hz`` (the run file's
+            ``plant.substeps``); the physics time step is then dt / substeps.
         dls_lambda0, dls_w0: see :func:`dls_joint_velocities`.
         max_forces: motor forces (N m), default the URDF efforts.
         accel_limits: None (default), "controller" (A0509_ACCEL_LIMITS) or an array (rad/s^2): ramp the
@@ -194,9 +192,15 @@ class ArmPlant:
     def __init__(self, robot, monitor: SafetyMonitor | None = None, mode: str = "physics",
                  frame_period_s: float = 1.0 / 30.0, physics_hz: float = 240.0,
                  dls_lambda0: float = DLS_LAMBDA0, dls_w0: float = DLS_W0, max_forces=None,
-                 accel_limits=None, gravity: bool = True, hold_gain: float = 0.0, configure_client: bool = True):
+                 accel_limits=None, gravity: bool = True, hold_gain: float = 0.0, configure_client: bool = True,
+                 substeps: int | None = None):
         if mode not in ("physics", "kinematic"):
             raise ValueError(f"mode must be 'physics' or 'kinematic', not {mode!r}")
+        if substeps is not None:
+            if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or not 1 <= substeps <= 1000:
+                raise ValueError(f"substeps: expected an integer in [1, 1000], got {substeps!r}")
+            physics_hz = substeps / float(frame_period_s)
+        self._fixed_substeps = None if substeps is None else int(substeps)
         self.robot = robot
         self.monitor = monitor if monitor is not None else SafetyMonitor(robot, SafetyConfig())
         self.mode = mode
@@ -228,6 +232,8 @@ class ArmPlant:
         return self._substeps(self.frame_period_s)
 
     def _substeps(self, dt: float) -> int:
+        if self._fixed_substeps is not None:
+            return self._fixed_substeps
         return max(1, int(round(dt * self.physics_hz)))
 
     @property
@@ -319,7 +325,7 @@ class ArmPlant:
 
 
 # ---------------------------------------------------------------------- initial poses
-class StartPoseError(ValueError):
+class StartPoseError(InputError):
     """A start pose that cannot be used; the message names the displacement and the reason.
 
     Attributes:
@@ -441,7 +447,7 @@ def solve_start_configuration(robot, q_desired, t_m, thetau_deg, safety_config=N
             if viol is None:
                 return qc
             first_violation = first_violation or viol
-        raise StartPoseError(t_m, thetau_deg, f"{first_violation.kind}: {first_violation.message()}", first_violation)
+        raise StartPoseError(t_m, thetau_deg, first_violation.message(), first_violation)
     finally:
         robot.set_joint_positions(q_saved)
         monitor.invalidate()

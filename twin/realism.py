@@ -1,4 +1,4 @@
-"""Sensor realism for the twin's dual-fisheye images (issue #8, sensor part).
+"""Sensor realism for the twin's dual-fisheye images.
 
 The renderer and the analytic world give *ideal* images: grey levels 0-255 (float32) that are
 the scene radiance seen through a perfect lens at a fixed exposure. The real Insta360 ONE X2 adds
@@ -65,6 +65,7 @@ import cv2
 import numpy as np
 
 from twin.camera import UnifiedCamera
+from twin.validate import FieldError, boolean, choice, number, vector
 
 #: Full scale of the 8-bit encoding (DN).
 FULL_SCALE_DN = 255.0
@@ -114,42 +115,29 @@ class SensorConfig:
     seed: int = 0
 
     def __post_init__(self):
-        def num(name, *, lo=None, lo_open=False, hi_open=None, what):
-            v = getattr(self, name)
-            ok = _is_number(v) and math.isfinite(v)
-            if ok and lo is not None:
-                ok = v > lo if lo_open else v >= lo
-            if ok and hi_open is not None:
-                ok = v < hi_open
-            if not ok:
-                raise ValueError(f"{name}: expected {what}, got {v!r}")
-            object.__setattr__(self, name, float(v))
+        def put(name, v):
+            object.__setattr__(self, name, v)
 
-        num("shot_noise_dn_per_e", lo=0.0, what="a non-negative number (DN per photo-electron)")
-        num("read_noise_dn", lo=0.0, what="a non-negative standard deviation (DN)")
-        num("ae_target_dn", lo=0.0, lo_open=True, hi_open=FULL_SCALE_DN, what="a mean brightness in (0, 255) DN")
-        num("ae_time_constant_s", lo=0.0, what="a non-negative time constant (s)")
-        num("ae_min_gain", lo=0.0, lo_open=True, what="a positive gain")
-        num("ae_max_gain", lo=0.0, lo_open=True, what="a positive gain")
-        num("vignetting_strength", lo=0.0, hi_open=1.0, what="a fractional loss in [0, 1)")
-        num("defocus_sigma_px", lo=0.0, what="a non-negative sigma (px)")
+        put("shot_noise_dn_per_e", number(self.shot_noise_dn_per_e, "shot_noise_dn_per_e", lo=0.0, hi=100.0,
+                                          unit="DN per photo-electron"))
+        put("read_noise_dn", number(self.read_noise_dn, "read_noise_dn", lo=0.0, hi=FULL_SCALE_DN,
+                                    unit="DN, a standard deviation"))
+        put("ae_target_dn", number(self.ae_target_dn, "ae_target_dn", lo=0.0, lo_open=True, hi=FULL_SCALE_DN,
+                                   hi_open=True, unit="DN"))
+        put("ae_time_constant_s", number(self.ae_time_constant_s, "ae_time_constant_s", lo=0.0, hi=100.0, unit="s"))
+        put("ae_min_gain", number(self.ae_min_gain, "ae_min_gain", lo=0.0, lo_open=True, hi=1e3))
+        put("ae_max_gain", number(self.ae_max_gain, "ae_max_gain", lo=0.0, lo_open=True, hi=1e3))
+        put("vignetting_strength", number(self.vignetting_strength, "vignetting_strength", lo=0.0, hi=1.0,
+                                          hi_open=True, unit="fractional loss at the image circle"))
+        put("defocus_sigma_px", number(self.defocus_sigma_px, "defocus_sigma_px", lo=0.0, hi=20.0, unit="px"))
         if self.ae_min_gain > self.ae_max_gain:
-            raise ValueError(f"ae_min_gain: expected <= ae_max_gain ({self.ae_max_gain}), got {self.ae_min_gain!r}")
-        for name in ("quantize_8bit", "auto_exposure"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name}: expected true or false, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        for name, what in (("lens_gain", "positive gains"), ("lens_exposure_offset_ev", "finite offsets (EV)")):
-            v = getattr(self, name)
-            if (not isinstance(v, (tuple, list, np.ndarray)) or len(v) != 2
-                    or not all(_is_number(x) and math.isfinite(x) for x in v)
-                    or (name == "lens_gain" and not all(x > 0 for x in v))):
-                raise ValueError(f"{name}: expected 2 {what} (c1, c2), got {v!r}")
-            object.__setattr__(self, name, tuple(float(x) for x in v))
-        s = self.seed
-        if not (isinstance(s, (int, np.integer)) and not isinstance(s, (bool, np.bool_)) and s >= 0):
-            raise ValueError(f"seed: expected a non-negative integer, got {s!r}")
-        object.__setattr__(self, "seed", int(s))
+            raise FieldError("ae_min_gain", f"<= ae_max_gain ({self.ae_max_gain:g})", self.ae_min_gain)
+        put("quantize_8bit", boolean(self.quantize_8bit, "quantize_8bit"))
+        put("auto_exposure", boolean(self.auto_exposure, "auto_exposure"))
+        put("lens_gain", vector(self.lens_gain, "lens_gain", 2, lo=0.0, lo_open=True, hi=100.0))
+        put("lens_exposure_offset_ev", vector(self.lens_exposure_offset_ev, "lens_exposure_offset_ev", 2, lo=-10.0,
+                                              hi=10.0, unit="EV"))
+        put("seed", number(self.seed, "seed", lo=0, hi=2**63 - 1, integer=True))
 
     # --- which stages act --------------------------------------------------------------------
 
@@ -190,18 +178,16 @@ class SensorConfig:
         if d is None:
             return cls()
         if not isinstance(d, dict):
-            raise ValueError(f"sensor: expected a mapping of fields, got {d!r:.80}")
+            raise FieldError("sensor", "a mapping of fields", d)
         d = dict(d)
         base = cls()
         if "preset" in d:
             name = d.pop("preset")
-            if name not in PRESETS:
-                raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
-            base = PRESETS[name]
+            base = PRESETS[choice(name, "preset", tuple(PRESETS))]
         names = [f.name for f in fields(cls)]
         for k in d:
             if k not in names:
-                raise ValueError(f"{k}: unknown sensor field (expected preset or one of {', '.join(names)})")
+                raise FieldError(k, f"preset or one of the fields {', '.join(names)} (unknown field)")
         for k in ("lens_gain", "lens_exposure_offset_ev"):
             if k in d and isinstance(d[k], list):
                 d[k] = tuple(d[k])

@@ -1,277 +1,329 @@
-"""Run files (runs/**/*.yaml) -> a validated, frozen :class:`RunSpec`.
+"""Run files (``runs/**/*.yaml``) -> a validated, frozen :class:`RunSpec` that holds the configuration
+objects themselves (FeatureConfig, ControlConfig, LoopConfig, RenderSettings, SafetyConfig,
+SensorConfig...), each checked once, here, by :func:`twin.validate.from_mapping`.
 
 Every error is a :class:`RunFileError` naming the file, the field and what was expected. See
-``runs/real/exp1.yaml`` for a commented example of every section.
+``runs/real/exp1.yaml`` for a commented example and the README for every field with its unit and
+default.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields, replace
+import copy
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
-from twin.photometric import METHODS
+from twin.control import ControlConfig
+from twin.photometric import METHODS, FeatureConfig
+from twin.realism import SensorConfig
+from twin.safety import SafetyConfig
+from twin.servo import MAX_ITERATIONS, LoopConfig
+from twin.validate import (FieldError, InputError, choice, from_mapping, join, keys, located, mapping,
+                           number, sequence, text, vector)
+from twin.world.catalog import ANALYTIC, SCENE_NAMES
+from twin.world.settings import LightOverrides, RenderSettings
 from twin.yamlio import read_yaml
 
-SCENES = ("lab", "lab_people", "hall", "house", "analytic")
+#: Scene names a run file may use: the shipped scene files and the analytic room.
+SCENES = SCENE_NAMES + (ANALYTIC,)
 PLANTS = ("arm", "free")
+ARM_MODES = ("physics", "kinematic")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
+#: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
+SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "camera", "feature", "control",
+            "loop", "render", "safety", "sensor", "events", "seed", "paper")
+#: Keys of the render section: the renderer settings, then the scene light overrides.
+RENDER_KEYS = tuple(f.name for f in dataclasses.fields(RenderSettings) if f.name != "light") + tuple(
+    LightOverrides.FILE_KEYS)
+#: Experiment names become directory names.
+EXPERIMENT_FORBID = "/\\"
+MAX_EVENTS = 1000
+WIDTH_RANGE = (8, 4096)
 
 
-class RunFileError(ValueError):
+class RunFileError(InputError):
     """A malformed run file; the message names the file and the field."""
 
 
-class StartError(RuntimeError):
+class StartError(InputError):
     """The run cannot start (unreachable or colliding start, bad scene...): a one-line reason."""
 
 
-def _err(path, fld, msg, error=None):
-    return (error or RunFileError)(f"{path}: field '{fld}': {msg}")
-
-
-def _num(path, fld, v, *, positive=False, nonneg=False, integer=False, error=None):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(path, fld, f"expected {'an integer' if integer else 'a number'}, got {v!r}", error)
-    if not math.isfinite(v):
-        raise _err(path, fld, f"expected a finite number, got {v!r}", error)
-    if integer and not float(v).is_integer():
-        raise _err(path, fld, f"expected an integer, got {v!r}", error)
-    if positive and not v > 0:
-        raise _err(path, fld, f"expected a positive number, got {v!r}", error)
-    if nonneg and v < 0:
-        raise _err(path, fld, f"expected a non-negative number, got {v!r}", error)
-    return int(v) if integer else float(v)
-
-
-def _vec(path, fld, v, n, error=None):
-    if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise _err(path, fld, f"expected a list of {n} numbers, got {v!r}", error)
-    return tuple(_num(path, f"{fld}[{i}]", x, error=error) for i, x in enumerate(v))
-
-
-def _keys(path, fld, d, required=(), optional=(), error=None):
-    if not isinstance(d, dict):
-        raise _err(path, fld, f"expected a mapping, got {type(d).__name__} {d!r:.60}", error)
-    for k in required:
-        if k not in d:
-            raise _err(path, f"{fld}.{k}" if fld else k, "missing", error)
-    for k in d:
-        if k not in required and k not in optional:
-            raise _err(path, f"{fld}.{k}" if fld else k, f"unknown field (allowed: {', '.join((*required, *optional))})", error)
-
-
-def _choice(path, fld, v, choices, error=None):
-    if v not in choices:
-        raise _err(path, fld, f"expected one of {', '.join(map(str, choices))}, got {v!r}", error)
-    return v
-
-
-def parse_methods(path, doc, error=None) -> list:
-    """The document's ``methods`` (a name or a non-empty list of METHODS; default all)."""
-    methods = doc.get("methods", list(METHODS))
-    if isinstance(methods, str):
-        methods = [methods]
-    if not isinstance(methods, list) or not methods:
-        raise _err(path, "methods", f"expected a non-empty list of {', '.join(METHODS)}, got {methods!r}", error)
-    for i, m in enumerate(methods):
-        _choice(path, f"methods[{i}]", m, METHODS, error)
-    return methods
-
-
+# ---------------------------------------------------------------------------------- the parts
 @dataclass(frozen=True)
 class Displacement:
     """Delta r: the start rig frame expressed in the desired rig frame (t in m, theta*u in deg):
-    T_world_start = T_world_desired @ pose_from_tu(t_m, thetau_deg)."""
+    ``T_world_start = T_world_desired @ pose_from_tu(t_m, thetau_deg)``. Also used for a pose in
+    the world (``plant.desired_pose``)."""
 
-    t_m: tuple = (0.0, 0.0, 0.0)
-    thetau_deg: tuple = (0.0, 0.0, 0.0)
+    t_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    thetau_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    REQUIRED = ("t_m", "thetau_deg")
+
+    def __post_init__(self):
+        object.__setattr__(self, "t_m", vector(self.t_m, "t_m", 3, lo=-50.0, hi=50.0, unit="m"))
+        object.__setattr__(self, "thetau_deg", vector(self.thetau_deg, "thetau_deg", 3, lo=-360.0, hi=360.0,
+                                                      unit="deg"))
+
+    def to_doc(self) -> dict:
+        return {"t_m": list(self.t_m), "thetau_deg": list(self.thetau_deg)}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """The scene: its name, texture seed, and the light fields the render section sets over it."""
+
+    name: str = "lab"
+    seed: int = 0
+    light: LightOverrides = LightOverrides()
+
+    def __post_init__(self):
+        choice(self.name, "name", SCENES)
+        object.__setattr__(self, "seed", number(self.seed, "seed", lo=0, hi=2**31 - 1, integer=True))
+
+    def overrides(self) -> dict:
+        """Scene parameter overrides of :func:`twin.world.scenes.build_scene` (plain data)."""
+        return {"light": self.light.to_dict()} if self.light.given() else {}
 
 
 @dataclass(frozen=True)
 class PlantSpec:
+    """What moves the rig.
+
+    Attributes:
+        kind: 'arm' (the A0509) or 'free' (the camera alone, as the paper's simulation).
+        mode: arm: 'physics' (velocity motors, PyBullet dynamics) or 'kinematic'.
+        desired_joints_deg: arm: q* (deg); None = the 'ready' configuration.
+        desired_pose: free: T_world_desired as (t, theta*u); None = the scene's default rig pose
+            (the flange pose of 'ready' where the scene has a robot mount, else the centre of its
+            first free box with the lenses horizontal).
+        substeps: arm: physics (or kinematic) substeps per camera frame.
+    """
+
     kind: str = "arm"
-    mode: str = "physics"  # arm: physics | kinematic
-    desired_joints_deg: tuple | None = None  # arm: q*; default the 'ready' configuration
-    desired_pose: Displacement | None = None  # free: T_world_desired as (t, theta*u)
+    mode: str = "physics"
+    desired_joints_deg: tuple[float, float, float, float, float, float] | None = None
+    desired_pose: Displacement | None = None
     substeps: int = 8
+
+    def __post_init__(self):
+        choice(self.kind, "kind", PLANTS)
+        choice(self.mode, "mode", ARM_MODES)
+        if self.desired_joints_deg is not None:
+            if self.kind != "arm":
+                raise FieldError("desired_joints_deg", "no desired_joints_deg for plant.kind 'free' (it takes desired_pose)",
+                                 self.desired_joints_deg)
+            object.__setattr__(self, "desired_joints_deg",
+                               vector(self.desired_joints_deg, "desired_joints_deg", 6, lo=-720.0, hi=720.0, unit="deg"))
+        if self.desired_pose is not None and self.kind != "free":
+            raise FieldError("desired_pose", "no desired_pose for plant.kind 'arm' (the arm uses desired_joints_deg)",
+                             self.desired_pose.to_doc())
+        object.__setattr__(self, "substeps", number(self.substeps, "substeps", lo=1, hi=1000, integer=True))
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """The rig: working width (px per lens; intrinsics scaled exactly) and calibration file (None:
+    ``$TWIN_CALIB`` or ``calib/insta360_one_x2.yaml``)."""
+
+    width: int = 160
+    calib: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "width", number(self.width, "width", lo=WIDTH_RANGE[0], hi=WIDTH_RANGE[1],
+                                                 integer=True, unit="px per lens"))
+        if self.calib is not None:
+            text(self.calib, "calib", max_len=4096, allow_empty=False)
 
 
 @dataclass(frozen=True)
 class SceneEvent:
-    """A scene event on the run's timeline: ``lights`` off/on at an iteration."""
+    """A scene event on the run's timeline: the lights switched 'off' or 'on' at an iteration."""
 
     iteration: int
-    lights: str  # 'off' | 'on'
+    lights: str
+
+    REQUIRED = ("iteration", "lights")
+
+    def __post_init__(self):
+        object.__setattr__(self, "iteration", number(self.iteration, "iteration", lo=0, hi=MAX_ITERATIONS,
+                                                     integer=True))
+        choice(self.lights, "lights", ("off", "on"))
 
 
 @dataclass(frozen=True)
 class RunSpec:
+    """A validated run file: every section as its configuration object.
+
+    Attributes:
+        experiment: the run's name (a directory name: letters, digits, '.', '_', '-').
+        displacement: Delta r, the start rig frame in the desired rig frame.
+        title: free text.
+        scene, plant, camera: see :class:`SceneSpec`, :class:`PlantSpec`, :class:`CameraSpec`.
+        methods: the servo methods to run (names of the method registry).
+        feature, control, loop, render, safety, sensor: the configuration of each floor (render's
+            light is None: the scene's, with ``scene.light`` over it; safety's cell box None: the
+            scene's).
+        events: the scene's light schedule.
+        seed: the run's seed (sensor noise).
+        paper: what the paper reports per method ({outcome, final_error, note}).
+        source: the file it was read from.
+    """
+
     experiment: str
     displacement: Displacement
     title: str = ""
-    scene: str = "lab"
-    scene_seed: int = 0
+    scene: SceneSpec = SceneSpec()
     plant: PlantSpec = PlantSpec()
     methods: tuple = METHODS
-    width: int = 160
-    calib: str | None = None
-    feature: dict = field(default_factory=dict)  # -> FeatureConfig
-    control: dict = field(default_factory=dict)  # -> ControlConfig
-    loop: dict = field(default_factory=dict)  # -> LoopConfig
-    render: dict = field(default_factory=dict)  # -> RenderSettings overrides
-    safety: dict = field(default_factory=dict)  # -> SafetyConfig overrides
+    camera: CameraSpec = CameraSpec()
+    feature: FeatureConfig = FeatureConfig()
+    control: ControlConfig = ControlConfig()
+    loop: LoopConfig = LoopConfig()
+    render: RenderSettings = RenderSettings(light=None)
+    safety: SafetyConfig = SafetyConfig()
+    sensor: SensorConfig = SensorConfig()
     events: tuple = ()
-    sensor: dict = field(default_factory=dict)  # -> twin.realism.SensorConfig.from_dict (default ideal)
     seed: int = 0
-    paper: dict = field(default_factory=dict)  # method -> {outcome, final_error, note}
+    paper: dict = field(default_factory=dict)
     source: str = ""
 
-    def with_overrides(self, **kw) -> "RunSpec":
-        return replace(self, **{k: v for k, v in kw.items() if v is not None})
+    @property
+    def width(self) -> int:
+        return self.camera.width
+
+    def to_doc(self) -> dict:
+        """The run file of this spec (every value explicit): ``parse_run(spec.to_doc()) == spec``."""
+        render = {k: v for k, v in dataclasses.asdict(self.render).items() if k != "light"}
+        rev = {f: k for k, f in LightOverrides.FILE_KEYS.items()}
+        render.update({rev[k]: v for k, v in self.scene.light.to_dict().items()})
+        plant = {"kind": self.plant.kind, "mode": self.plant.mode, "substeps": self.plant.substeps}
+        if self.plant.desired_joints_deg is not None:
+            plant["desired_joints_deg"] = list(self.plant.desired_joints_deg)
+        if self.plant.desired_pose is not None:
+            plant["desired_pose"] = self.plant.desired_pose.to_doc()
+        sensor = {k: v for k, v in self.sensor.to_dict().items() if k != "seed"}
+        camera = {"width": self.camera.width}
+        if self.camera.calib is not None:
+            camera["calib"] = self.camera.calib
+        safety = self.safety.to_dict()
+        doc = {
+            "experiment": self.experiment, "title": self.title,
+            "scene": {"name": self.scene.name, "seed": self.scene.seed},
+            "plant": plant, "displacement": self.displacement.to_doc(), "methods": list(self.methods),
+            "camera": camera, "feature": dataclasses.asdict(self.feature), "control": dataclasses.asdict(self.control),
+            "loop": dataclasses.asdict(self.loop), "render": render,
+            "safety": {k: v for k, v in safety.items() if v is not None}, "sensor": sensor,
+            "events": [{"iteration": e.iteration, "lights": e.lights} for e in self.events],
+            "seed": self.seed, "paper": copy.deepcopy(self.paper),
+        }
+        return {k: doc[k] for k in SECTIONS}
+
+    def with_fields(self, changes: dict, source: str | None = None) -> "RunSpec":
+        """A copy with run-file fields changed, given by their dotted paths (``camera.width``,
+        ``loop.max_iterations``, ``sensor.vignetting_strength``; a whole section by its name),
+        validated exactly as a run file: errors name ``source`` (default: the spec's file)."""
+        doc = self.to_doc()
+        for path, value in changes.items():
+            node, parts = doc, str(path).split(".")
+            for p in parts[:-1]:
+                if not isinstance(node.get(p), dict):
+                    node[p] = {}
+                node = node[p]
+            node[parts[-1]] = copy.deepcopy(value)
+        return parse_run(doc, source or self.source)
+
+    def replace(self, **kw) -> "RunSpec":
+        """dataclasses.replace for already-validated parts."""
+        return dataclasses.replace(self, **kw)
 
 
-def _dataclass_kwargs(path, fld, d, cls):
-    """Check a mapping against a config dataclass's fields (names only; the class validates)."""
-    if d is None:
-        return {}
-    names = [f.name for f in fields(cls)]
-    _keys(path, fld, d, (), names)
-    out = {}
-    for k, v in d.items():
-        default = getattr(cls(), k) if _has_default(cls) else None
-        if isinstance(default, bool):
-            if not isinstance(v, bool):
-                raise _err(path, f"{fld}.{k}", f"expected true or false, got {v!r}")
-            out[k] = v
-        elif isinstance(default, (int, float)) and not isinstance(default, bool):
-            out[k] = _num(path, f"{fld}.{k}", v, integer=isinstance(default, int))
-        elif isinstance(default, tuple):
-            out[k] = _vec(path, f"{fld}.{k}", v, len(default))
-        else:
-            out[k] = v
+# ---------------------------------------------------------------------------------- parsing
+def parse_methods(path, doc: dict, error: type[Exception] = RunFileError, known=METHODS) -> tuple:
+    """The document's ``methods``: a name or a non-empty list of distinct known names (default all)."""
+    methods = doc.get("methods", list(known))
+    if isinstance(methods, str):
+        methods = [methods]
     try:
-        cls(**out)
-    except (TypeError, ValueError) as exc:
-        raise _err(path, fld, str(exc)) from None
+        methods = sequence(methods, "methods", min_len=1, max_len=32)
+        for i, m in enumerate(methods):
+            choice(m, f"methods[{i}]", known)
+        if len(set(methods)) != len(methods):
+            raise FieldError("methods", "distinct method names", methods)
+    except FieldError as exc:
+        raise located(error, path, exc.field, exc.detail) from None
+    return tuple(methods)
+
+
+def _paper(path, doc) -> dict:
+    paper = keys(doc, "paper", (), METHODS)
+    out = {}
+    for m, p in paper.items():
+        keys(p, f"paper.{m}", ("outcome",), ("final_error", "note"))
+        choice(p["outcome"], f"paper.{m}.outcome", OUTCOMES_PAPER)
+        entry = {"outcome": p["outcome"]}
+        if "final_error" in p:
+            fe = keys(p["final_error"], f"paper.{m}.final_error", ("t_mm", "r_deg"))
+            entry["final_error"] = {"t_mm": list(vector(fe["t_mm"], f"paper.{m}.final_error.t_mm", 3)),
+                                    "r_deg": list(vector(fe["r_deg"], f"paper.{m}.final_error.r_deg", 3))}
+        if "note" in p:
+            entry["note"] = text(p["note"], f"paper.{m}.note", max_len=500)
+        out[m] = entry
     return out
 
 
-def _has_default(cls):
-    try:
-        cls()
-        return True
-    except TypeError:
-        return False
-
-
 def parse_run(doc: Any, path="<run>") -> RunSpec:
-    """Validate a run document (already YAML-loaded)."""
-    from twin.control import ControlConfig
-    from twin.photometric import FeatureConfig
-    from twin.servo import LoopConfig
+    """Validate a run document (already YAML-loaded) into a RunSpec."""
+    err = RunFileError
 
-    _keys(path, "", doc, ("experiment", "displacement"),
-          ("title", "scene", "plant", "methods", "camera", "feature", "control", "loop", "render", "safety",
-           "events", "sensor", "seed", "paper"))
-    exp = doc["experiment"]
-    if not isinstance(exp, str) or not exp or "/" in exp:
-        raise _err(path, "experiment", f"expected a non-empty name without '/', got {exp!r}")
+    def section(name, cls, **kw):
+        return from_mapping(cls, doc.get(name), source=path, section=name, error=err, **kw)
 
-    def disp(fld, d):
-        _keys(path, fld, d, ("t_m", "thetau_deg"))
-        return Displacement(_vec(path, f"{fld}.t_m", d["t_m"], 3), _vec(path, f"{fld}.thetau_deg", d["thetau_deg"], 3))
-
-    displacement = disp("displacement", doc["displacement"])
-    scene = doc.get("scene", {"name": "lab"})
-    _keys(path, "scene", scene, ("name",), ("seed",))
-    scene_name = _choice(path, "scene.name", scene["name"], SCENES)
-    scene_seed = _num(path, "scene.seed", scene.get("seed", 0), integer=True, nonneg=True)
-
-    pl = doc.get("plant", {"kind": "arm"})
-    _keys(path, "plant", pl, ("kind",), ("mode", "desired_joints_deg", "desired_pose", "substeps"))
-    kind = _choice(path, "plant.kind", pl["kind"], PLANTS)
-    mode = _choice(path, "plant.mode", pl.get("mode", "physics"), ("physics", "kinematic"))
-    qd = pl.get("desired_joints_deg")
-    if qd is not None:
-        if kind != "arm":
-            raise _err(path, "plant.desired_joints_deg", "only for plant.kind 'arm'")
-        qd = _vec(path, "plant.desired_joints_deg", qd, 6)
-    dp = pl.get("desired_pose")
-    if dp is not None:
-        if kind != "free":
-            raise _err(path, "plant.desired_pose", "only for plant.kind 'free' (the arm uses desired_joints_deg)")
-        dp = disp("plant.desired_pose", dp)
-    elif kind == "free":
-        raise _err(path, "plant.desired_pose", "missing (a free-flying plant needs the desired rig pose in the world)")
-    substeps = _num(path, "plant.substeps", pl.get("substeps", 8), integer=True, positive=True)
-    if scene_name == "analytic" and kind != "free":
-        raise _err(path, "plant.kind", "the 'analytic' scene has no robot: expected 'free'")
-
-    methods = parse_methods(path, doc)
-
-    cam = doc.get("camera", {})
-    _keys(path, "camera", cam, (), ("width", "calib"))
-    width = _num(path, "camera.width", cam.get("width", 160), integer=True, positive=True)
-    calib = cam.get("calib")
-    if calib is not None and not isinstance(calib, str):
-        raise _err(path, "camera.calib", f"expected a file path, got {calib!r}")
-
-    events = []
-    for i, ev in enumerate(doc.get("events", []) or []):
-        _keys(path, f"events[{i}]", ev, ("iteration", "lights"))
-        events.append(SceneEvent(_num(path, f"events[{i}].iteration", ev["iteration"], integer=True, nonneg=True),
-                                 _choice(path, f"events[{i}].lights", ev["lights"], ("off", "on"))))
-
-    paper = doc.get("paper", {}) or {}
-    _keys(path, "paper", paper, (), METHODS)
-    for m, p in paper.items():
-        _keys(path, f"paper.{m}", p, ("outcome",), ("final_error", "note"))
-        _choice(path, f"paper.{m}.outcome", p["outcome"], OUTCOMES_PAPER)
-        if "final_error" in p:
-            _keys(path, f"paper.{m}.final_error", p["final_error"], ("t_mm", "r_deg"))
-            _vec(path, f"paper.{m}.final_error.t_mm", p["final_error"]["t_mm"], 3)
-            _vec(path, f"paper.{m}.final_error.r_deg", p["final_error"]["r_deg"], 3)
-
-    sensor = doc.get("sensor", {}) or {}
     try:
-        from twin.realism import SensorConfig
+        keys(doc, "", ("experiment", "displacement"), [s for s in SECTIONS if s not in ("experiment", "displacement")])
+        exp = text(doc["experiment"], "experiment", max_len=64, allow_empty=False, forbid=EXPERIMENT_FORBID)
+        if exp.startswith(".") or not all(c.isalnum() or c in "._-" for c in exp):
+            raise FieldError("experiment", "a name of letters, digits, '.', '_' and '-' (it names directories)", exp)
+        title = text(doc.get("title", ""), "title", max_len=300)
+        sc = keys(doc.get("scene", {"name": "lab"}), "scene", ("name",), ("seed",))
+        render = keys(doc.get("render"), "render", (), RENDER_KEYS)
+        light_doc = {k: v for k, v in render.items() if k in LightOverrides.FILE_KEYS}
+        pl = keys(doc.get("plant", {"kind": "arm"}), "plant", ("kind",),
+                  ("mode", "desired_joints_deg", "desired_pose", "substeps"))
+        events_doc = sequence(doc.get("events"), "events", max_len=MAX_EVENTS)
+        paper = _paper(path, doc.get("paper"))
+        seed = number(doc.get("seed", 0), "seed", lo=0, hi=2**63 - 1, integer=True)
+        sensor_doc = mapping(doc.get("sensor"), "sensor")
+        if "seed" in sensor_doc:
+            raise FieldError("sensor.seed", "the run's 'seed' instead (one seed drives the sensor noise)")
+    except FieldError as exc:
+        raise located(err, path, exc.field, exc.detail) from None
 
-        SensorConfig.from_dict(sensor)
-    except ValueError as exc:
-        raise _err(path, "sensor", str(exc)) from None
-
-    render = doc.get("render", {}) or {}
-    _keys(path, "render", render, (), ("light_direction", "light_color", "ambient", "diffuse", "specular", "shadow",
-                                       "near_m", "far_m", "render_fov_deg", "face_scale", "renderer",
-                                       "history_guard"))
-    safety = doc.get("safety", {}) or {}
-    if not isinstance(safety, dict):
-        raise _err(path, "safety", "expected a mapping")
-
+    light = from_mapping(LightOverrides, light_doc, source=path, section="render", error=err,
+                         aliases=LightOverrides.FILE_KEYS)
+    scene = dataclasses.replace(from_mapping(SceneSpec, sc, source=path, section="scene", error=err), light=light)
+    plant = from_mapping(PlantSpec, pl, source=path, section="plant", error=err)
+    if scene.name == ANALYTIC and plant.kind != "free":
+        raise located(err, path, "plant.kind", "expected 'free': the 'analytic' scene has no robot")
+    render_settings = from_mapping(RenderSettings, {k: v for k, v in render.items() if k not in LightOverrides.FILE_KEYS},
+                                   source=path, section="render", error=err, base=RenderSettings(light=None))
+    if render_settings.renderer == "gl" and light.shadow:
+        raise located(err, path, "render.shadow", "expected false with renderer 'gl' (it draws no shadows)")
+    try:
+        sensor = SensorConfig.from_dict(sensor_doc)
+    except FieldError as exc:
+        raise located(err, path, join("sensor", exc.field), exc.detail) from None
+    events = tuple(from_mapping(SceneEvent, ev, source=path, section=f"events[{i}]", error=err)
+                   for i, ev in enumerate(events_doc))
     return RunSpec(
-        experiment=exp,
-        title=str(doc.get("title", "")),
-        displacement=displacement,
-        scene=scene_name,
-        scene_seed=scene_seed,
-        plant=PlantSpec(kind=kind, mode=mode, desired_joints_deg=qd, desired_pose=dp, substeps=substeps),
-        methods=tuple(methods),
-        width=width,
-        calib=calib,
-        feature=_dataclass_kwargs(path, "feature", doc.get("feature"), FeatureConfig),
-        control=_dataclass_kwargs(path, "control", doc.get("control"), ControlConfig),
-        loop=_dataclass_kwargs(path, "loop", doc.get("loop"), LoopConfig),
-        render=dict(render),
-        safety=dict(safety),
-        events=tuple(events),
-        sensor=dict(sensor),
-        seed=_num(path, "seed", doc.get("seed", 0), integer=True, nonneg=True),
-        paper=paper,
-        source=str(path),
-    )
+        experiment=exp, title=title, displacement=section("displacement", Displacement), scene=scene, plant=plant, methods=parse_methods(path, doc), camera=section("camera", CameraSpec),
+        feature=section("feature", FeatureConfig), control=section("control", ControlConfig),
+        loop=section("loop", LoopConfig), render=render_settings, safety=section("safety", SafetyConfig),
+        sensor=dataclasses.replace(sensor, seed=seed), events=events, seed=seed, paper=paper,
+        source=str(path))
 
 
 def load_run(path) -> RunSpec:
@@ -286,3 +338,7 @@ def runs_dir() -> Path:
 
     env = os.environ.get("TWIN_RUNS_DIR")
     return Path(env) if env else Path(__file__).resolve().parent.parent / "runs"
+
+
+__all__ = ["RunSpec", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec", "CameraSpec",
+           "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES"]

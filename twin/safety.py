@@ -4,8 +4,8 @@ The paper's HPVS runs failed on the real arm by reaching the workspace limits or
 posture (Sec. V-A, real experiments #2 and #3); the twin reproduces these failures as violation records
 instead of letting the simulated arm pass through itself or its cell.
 
-Checks (issue #4, item 3), in this order, each giving one :class:`Violation` kind:
-    * ``joint_limit``: a joint within ``joint_margin_deg`` of its URDF limit (facts/a0509.md sec. 1).
+Checks, in this order, each giving one :class:`twin.records.Violation` kind:
+    * ``joint_limit``: a joint within ``joint_margin_deg`` of its URDF limit (robots/a0509/README.md).
     * ``workspace``: manipulability below ``manipulability_min`` (near-singular), the rig origin
       outside the cell box, or a rig point (flange origin, lens centres) lower than the minimum height
       above the floor or the table top.
@@ -26,21 +26,19 @@ full check and by ArmPlant at the start of every frame) re-queries the pairs of 
 base pose changed; within a frame they are static.
 
 This module does not import pybullet: it talks to the robot through twin.world.robot.A0509's
-named methods (:func:`bench_control_frame` imports the world lazily).
+named methods.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import time as _time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
-from twin.timing import median_ms
-
-VIOLATION_KINDS = ("joint_limit", "workspace", "self_collision", "collision")
+from twin.records import VIOLATION_KINDS, Violation, cell_box_margin  # noqa: F401 - the records of this module
+from twin.validate import FieldError, boolean, choice, number, vector
 
 #: Links checked for self-collision by default (the lens frames carry no collision shape).
 SELF_COLLISION_LINKS = ("base_link", "link_1", "link_2", "link_3", "link_4", "link_5", "link_6",
@@ -75,45 +73,6 @@ def _pair(a: str, b: str) -> tuple[str, str]:
 
 
 @dataclass(frozen=True)
-class Violation:
-    """A limit violation: the run stops here.
-
-    Attributes:
-        kind: one of ``joint_limit``, ``workspace``, ``self_collision``, ``collision``.
-        iteration: servo iteration (camera frame) during which it happened.
-        time: plant time (s) of the substep that detected it.
-        detail: kind-specific facts (joint and value; bound and excess; the two links and their
-            distance; link and object).
-        q: joint positions (rad) at detection, None for the free-flying plant.
-        T_world_flange: the rig pose at detection, 4x4 nested list.
-    """
-    kind: str
-    iteration: int
-    time: float
-    detail: dict
-    q: list | None
-    T_world_flange: list
-
-    def to_dict(self) -> dict:
-        """A JSON-ready dict (floats, lists, strings)."""
-        return asdict(self)
-
-    def message(self) -> str:
-        """One human-readable line."""
-        d = self.detail
-        if self.kind == "joint_limit":
-            return (f"{d['joint']} at {d['value_deg']:.2f} deg beyond its {d['bound']} limit "
-                    f"{d['limit_deg']:.2f} deg less the {d['margin_deg']:.1f} deg margin")
-        if self.kind == "workspace":
-            return f"workspace: {d['bound']} {d['value']:.4g} vs limit {d['limit']:.4g} (by {d['by']:.4g})"
-        if self.kind == "self_collision":
-            return (f"self-collision between {d['link_a']} and {d['link_b']} "
-                    f"(distance {1e3 * d['distance_m']:.1f} mm < margin {1e3 * d['margin_m']:.1f} mm)")
-        return (f"collision between {d['link']} and {d['object']} "
-                f"(distance {1e3 * d['distance_m']:.1f} mm < margin {1e3 * d['margin_m']:.1f} mm)")
-
-
-@dataclass(frozen=True)
 class SafetyConfig:
     """Limits of the arm plant.
 
@@ -135,47 +94,61 @@ class SafetyConfig:
     """
     joint_margin_deg: float = 2.0
     manipulability_min: float = 0.005
-    cell_box_min: tuple | None = None
-    cell_box_max: tuple | None = None
+    cell_box_min: tuple[float, float, float] | None = None
+    cell_box_max: tuple[float, float, float] | None = None
     min_height_floor_m: float = 0.05
     min_height_table_m: float = 0.05
     self_collision_margin_m: float = 0.005
     env_collision_margin_m: float = 0.005
     query_distance_m: float = 0.3
     check_self_collision: bool = True
-    self_collision_links: tuple = SELF_COLLISION_LINKS
-    self_collision_excluded: tuple = DEFAULT_SELF_COLLISION_EXCLUDED
-    env_collision_links: tuple = ENV_COLLISION_LINKS
+    self_collision_links: tuple[str, ...] = SELF_COLLISION_LINKS
+    self_collision_excluded: tuple[tuple[str, str], ...] = DEFAULT_SELF_COLLISION_EXCLUDED
+    env_collision_links: tuple[str, ...] = ENV_COLLISION_LINKS
 
     def __post_init__(self):
+        def put(name, v):
+            object.__setattr__(self, name, v)
+
         if (self.cell_box_min is None) != (self.cell_box_max is None):
-            raise ValueError("cell_box_min and cell_box_max must be given together")
+            raise FieldError("cell_box_max" if self.cell_box_max is None else "cell_box_min",
+                             "cell_box_min and cell_box_max given together", None)
         if self.cell_box_min is not None:
-            lo, hi = np.asarray(self.cell_box_min, float), np.asarray(self.cell_box_max, float)
-            if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
-                raise ValueError(f"bad cell box {self.cell_box_min} .. {self.cell_box_max}")
-        for k in ("joint_margin_deg", "manipulability_min", "self_collision_margin_m", "env_collision_margin_m"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"{k} must be >= 0")
+            put("cell_box_min", vector(self.cell_box_min, "cell_box_min", 3, lo=-100.0, hi=100.0, unit="m"))
+            put("cell_box_max", vector(self.cell_box_max, "cell_box_max", 3, lo=-100.0, hi=100.0, unit="m"))
+            if any(a >= b for a, b in zip(self.cell_box_min, self.cell_box_max)):
+                raise FieldError("cell_box_max", f"above cell_box_min {list(self.cell_box_min)} on every axis",
+                                 list(self.cell_box_max))
+        put("joint_margin_deg", number(self.joint_margin_deg, "joint_margin_deg", lo=0.0, hi=45.0, unit="deg"))
+        put("manipulability_min", number(self.manipulability_min, "manipulability_min", lo=0.0, hi=1.0, unit="m^3"))
+        for k in ("min_height_floor_m", "min_height_table_m"):
+            put(k, number(getattr(self, k), k, lo=-10.0, hi=10.0, unit="m"))
+        for k in ("self_collision_margin_m", "env_collision_margin_m"):
+            put(k, number(getattr(self, k), k, lo=0.0, hi=1.0, unit="m"))
+        put("query_distance_m", number(self.query_distance_m, "query_distance_m", lo=0.0, lo_open=True, hi=10.0, unit="m"))
         if self.query_distance_m <= max(self.self_collision_margin_m, self.env_collision_margin_m):
-            raise ValueError("query_distance_m must exceed the collision margins")
+            raise FieldError("query_distance_m", "more than the collision margins", self.query_distance_m)
+        put("check_self_collision", boolean(self.check_self_collision, "check_self_collision"))
+        for k in ("self_collision_links", "env_collision_links"):
+            v = getattr(self, k)
+            if isinstance(v, str) or not hasattr(v, "__iter__"):
+                raise FieldError(k, f"a list of link names ({', '.join(SELF_COLLISION_LINKS)})", v)
+            put(k, tuple(choice(x, f"{k}[{i}]", SELF_COLLISION_LINKS) for i, x in enumerate(v)))
+        pairs = []
+        for i, pr in enumerate(self.self_collision_excluded):
+            if isinstance(pr, str) or len(pr) != 2:
+                raise FieldError(f"self_collision_excluded[{i}]", "a pair of link names", pr)
+            pairs.append(tuple(choice(x, f"self_collision_excluded[{i}][{j}]", SELF_COLLISION_LINKS)
+                               for j, x in enumerate(pr)))
+        put("self_collision_excluded", tuple(pairs))
+
+    def to_dict(self) -> dict:
+        """JSON-able: tuples as lists."""
+        return {k: (_listify(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
-_FACES = ("x_min", "y_min", "z_min", "x_max", "y_max", "z_max")
-
-
-def cell_box_margin(p_world, lo, hi) -> tuple[float, str | None]:
-    """Signed distance of a point to the nearest face of a box (m; negative outside) and that face.
-
-    Returns:
-        (margin, bound) with bound one of ``x_min``, ``y_min``, ... ``z_max`` (``inf, None`` if no box).
-    """
-    if lo is None:
-        return math.inf, None
-    px, py, pz = (float(v) for v in p_world)
-    m = (px - lo[0], py - lo[1], pz - lo[2], hi[0] - px, hi[1] - py, hi[2] - pz)
-    k = min(range(6), key=m.__getitem__)
-    return float(m[k]), _FACES[k]
+def _listify(v):
+    return [_listify(x) if isinstance(x, tuple) else x for x in v]
 
 
 def empty_margins() -> dict:
@@ -433,10 +406,8 @@ class SafetyMonitor:
             m_box, face = cell_box_margin((x, y, z), self._box_lo, self._box_hi)
             mg["cell_box_margin_m"], mg["cell_box_bound"] = m_box, face
             if m_box < 0:
-                k = "xyz".index(face[0])
-                lim = self._box_lo[k] if face.endswith("min") else self._box_hi[k]
-                found.append(("workspace", {"bound": f"cell_box_{face}", "value": (x, y, z)[k], "limit": float(lim),
-                                            "by": -m_box, "rig_origin": [x, y, z]}))
+                found.append(("workspace", Violation.cell_box((x, y, z), self._box_lo, self._box_hi, iteration,
+                                                              time).detail))
         if self.floor_z is not None or self.table_top_z is not None:
             pts = [(x, y, z)] + [
                 tuple(Tl[i][0] * a + Tl[i][1] * b + Tl[i][2] * c + Tl[i][3] for i in range(3))
@@ -492,70 +463,3 @@ class SafetyMonitor:
         v = Violation(kind=kind, iteration=int(iteration), time=float(time), detail=detail,
                       q=[float(v) for v in q], T_world_flange=T.tolist())
         return v, mg
-
-
-# ---------------------------------------------------------------------- benchmark
-def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
-    """Median cost of one camera frame's control on the arm plant at the ready pose (ms).
-
-    One frame = flange Jacobian, DLS solve, velocity scaling, 8 substeps (physics: velocity motors
-    + stepSimulation at 240 Hz; kinematic: joint resets) each followed by the limit checks
-    (the last one full), in a DIRECT client with a table box as the only obstacle and a cell box.
-    The commanded twist alternates sign every frame so the arm stays near ready.
-
-    Returns:
-        {"physics_ms", "kinematic_ms", and component medians: "jacobian_ms", "dls_ms",
-        "physics_step_ms", "check_full_ms", "check_substep_ms" (the checks after a 0.01-deg joint
-        move, reset included); "n", "substeps"}.
-    """
-    from twin.plants import ArmPlant, dls_joint_velocities
-    from twin.world.client import add_box_obstacle, connect_direct, disconnect
-    from twin.world.robot import A0509
-
-    cid = connect_direct()
-    try:
-        robot = A0509.load(cid)
-        table = add_box_obstacle(cid, [0.6, 0.8, 0.02], [0.5, 0.0, -0.02])
-        q_ready = robot.named_configuration("ready")
-        cfg = SafetyConfig(cell_box_min=(-0.5, -1.0, 0.0), cell_box_max=(1.2, 1.0, 1.5))
-        rng = np.random.default_rng(seed)
-        v0 = rng.uniform(-1, 1, 6) * np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2])
-        out = {"n": int(n)}
-        for mode in ("physics", "kinematic"):
-            robot.set_joint_positions(q_ready)
-            mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
-            plant = ArmPlant(robot, mon, mode=mode)
-            out["substeps"] = plant.substeps
-            ts = []
-            for i in range(int(n)):
-                v = v0 if i % 2 == 0 else -v0
-                t0 = _time.perf_counter()
-                res = plant.step(v, 1.0 / 30.0, i)
-                ts.append(_time.perf_counter() - t0)
-                if res.violation is not None:
-                    raise RuntimeError(f"benchmark run hit a limit: {res.violation.message()}")
-            out[f"{mode}_ms"] = 1e3 * float(np.median(ts))
-        robot.set_joint_positions(q_ready)
-        mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
-
-        def med(f, k=max(20, int(n) // 2)):
-            return median_ms(f, k, warmup=False)
-
-        J = robot.jacobian()
-        out["jacobian_ms"] = med(lambda: robot.jacobian())
-        out["dls_ms"] = med(lambda: dls_joint_velocities(J, v0, robot.velocity_limits))
-        qa, qb = q_ready, q_ready + np.radians(0.01)        # a substep's worth of motion, back and forth
-        flip = [qa, qb]
-
-        def moved_check(full):
-            flip.reverse()
-            robot.set_joint_positions(flip[0])
-            mon.check(0, 0.0, full=full)
-
-        out["check_full_ms"] = med(lambda: moved_check(True))       # incl. a joint reset (~0.01 ms)
-        out["check_substep_ms"] = med(lambda: moved_check(False))
-        robot.configure_physics()
-        out["physics_step_ms"] = med(lambda: robot.step_physics(1))
-        return out
-    finally:
-        disconnect(cid)

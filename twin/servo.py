@@ -1,4 +1,4 @@
-"""The servo loop (floor 4): acquire -> feature -> L_Theta -> v -> plant -> limits -> StepRecord.
+"""The servo loop: acquire -> feature -> L_Theta -> v -> plant -> limits -> StepRecord.
 
 The loop knows no renderer, robot or Rerun: it is handed an ``acquire`` callable, a plant, the
 control law and sinks. Sinks receive ``on_start(RunInfo)``, ``on_step(StepRecord)`` for every
@@ -20,16 +20,18 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from twin.control import DegenerateInteraction, PhotometricServo
 from twin.metrics import converged as cs_criterion
-from twin.metrics import error_dict
+from twin.records import OUTCOMES, PoseError, RunInfo, RunResult, StepRecord  # noqa: F401 - the loop's records
+from twin.validate import number, optional_number
 
-OUTCOMES = ("converged", "local_minimum", "max_iterations", "violation", "degenerate", "interrupted", "error")
+#: Largest iteration budget.
+MAX_ITERATIONS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,8 @@ class LoopConfig:
         min_iterations: never stall before this many iterations.
         max_linear_mps, max_angular_dps: optional uniform twist saturation (None = off, as the
             paper's code).
+        checkpoint_every: write the run's summary and trace every this many iterations while it
+            goes on (0: only at the end), so that a killed run leaves what it did.
     """
 
     max_iterations: int = 600
@@ -59,29 +63,25 @@ class LoopConfig:
     min_iterations: int = 10
     max_linear_mps: float | None = None
     max_angular_dps: float | None = None
+    checkpoint_every: int = 50
 
     def __post_init__(self):
-        def bad(name, want):
-            raise ValueError(f"{name}: expected {want}, got {getattr(self, name)!r}")
+        def put(name, v):
+            object.__setattr__(self, name, v)
 
-        for name in ("max_iterations", "stall_window", "min_iterations"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "max_iterations" else 0):
-                bad(name, "a non-negative integer" if name != "max_iterations" else "a positive integer")
-        for name in ("frame_period_s",):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                bad(name, "a positive number")
-        if not (isinstance(self.stall_rel, (int, float)) and 0 <= self.stall_rel < 1):
-            bad("stall_rel", "a number in [0, 1)")
-        for name in ("stall_motion_m", "stall_motion_deg"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                bad(name, "a non-negative number")
-        for name in ("max_linear_mps", "max_angular_dps"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                bad(name, "null or a positive number")
+        put("max_iterations", number(self.max_iterations, "max_iterations", lo=1, hi=MAX_ITERATIONS, integer=True))
+        put("frame_period_s", number(self.frame_period_s, "frame_period_s", lo=0.0, lo_open=True, hi=10.0, unit="s"))
+        put("stall_window", number(self.stall_window, "stall_window", lo=0, hi=MAX_ITERATIONS, integer=True))
+        put("stall_rel", number(self.stall_rel, "stall_rel", lo=0.0, hi=1.0, hi_open=True))
+        put("stall_motion_m", number(self.stall_motion_m, "stall_motion_m", lo=0.0, hi=10.0, unit="m"))
+        put("stall_motion_deg", number(self.stall_motion_deg, "stall_motion_deg", lo=0.0, hi=180.0, unit="deg"))
+        put("min_iterations", number(self.min_iterations, "min_iterations", lo=0, hi=MAX_ITERATIONS, integer=True))
+        put("max_linear_mps", optional_number(self.max_linear_mps, "max_linear_mps", lo=0.0, lo_open=True, hi=100.0,
+                                              unit="m/s"))
+        put("max_angular_dps", optional_number(self.max_angular_dps, "max_angular_dps", lo=0.0, lo_open=True,
+                                               hi=1e4, unit="deg/s"))
+        put("checkpoint_every", number(self.checkpoint_every, "checkpoint_every", lo=0, hi=MAX_ITERATIONS,
+                                       integer=True))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -91,49 +91,6 @@ class Plant(Protocol):
     def rig_pose(self) -> np.ndarray: ...
 
     def step(self, v_rig: np.ndarray, dt: float, iteration: int) -> Any: ...
-
-
-@dataclass(frozen=True)
-class RunInfo:
-    """What sinks learn at the start of a run."""
-
-    T_world_desired: np.ndarray
-    T_world_start: np.ndarray
-    desired_images: list
-    config: dict
-    q_desired: Any = None
-    q_start: Any = None
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    """One iteration: the acquisition at ``T_world_rig`` and the twist computed from it."""
-
-    iteration: int
-    time_s: float
-    T_world_rig: np.ndarray
-    error: dict  # pose error at acquisition (t_mm, r_deg, norms), current rig in desired rig
-    cost: float  # ||e||^2
-    cond: float  # cond(L_Theta)
-    v_rig: np.ndarray  # twist sent to the plant (rig frame), zeros if none was sent
-    images: list  # current acquisition (c1, c2) grey images
-    q: Any = None
-    margins: dict = field(default_factory=dict)
-    violation: dict | None = None
-    timings_ms: dict = field(default_factory=dict)
-
-
-@dataclass
-class RunResult:
-    outcome: str
-    iterations: int
-    T_world_final: np.ndarray
-    final_error: dict
-    converged: bool
-    violation: dict | None
-    reason: str
-    wall_time_s: float
-    timings_ms: dict
 
 
 class StopFlag:
@@ -225,7 +182,6 @@ def run_loop(
     sinks=(),
     info: RunInfo | None = None,
     stop: StopFlag | None = None,
-    ranges: Callable[[list], list | None] | None = None,
 ) -> RunResult:
     """Run the closed loop until an outcome is reached.
 
@@ -233,14 +189,15 @@ def run_loop(
         acquire: ``acquire(iteration, time_s) -> [LensImage c1, LensImage c2]`` at the plant's
             current state.
         plant: moves the rig (``step(v_rig, dt, iteration)`` returns an object with
-            ``T_world_rig``, ``violation``, ``q`` and ``margins``).
-        servo: the control law with its desired acquisition.
+            ``T_world_rig``, ``violation`` (a :class:`twin.records.Violation` or None), ``q`` and
+            ``margins``).
+        servo: the control law with its desired acquisition: ``servo.step(images, ranges)`` (ranges:
+            the acquisition's range maps when ``servo.needs_ranges``, else None).
         T_world_desired: desired rig pose (for the pose-error metrics only: the law never sees it).
         config: :class:`LoopConfig`.
         sinks: objects with on_start / on_step / on_end.
         info: passed to ``on_start``.
         stop: a :class:`StopFlag`, checked every iteration.
-        ranges: optional ``ranges(acquisition) -> range maps`` for a true-depth L (default rho const).
     """
     stop = stop or StopFlag()
     if info is not None:
@@ -254,6 +211,7 @@ def run_loop(
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
+    needs_ranges = bool(getattr(servo, "needs_ranges", False))
     try:
         for it in range(config.max_iterations):
             if stop.is_set():
@@ -266,13 +224,14 @@ def run_loop(
             tb = time.perf_counter()
             _add_sub_stages(sub, "acquire", getattr(acquire, "last_timings_ms", None))
             images = [a.image for a in acq]
-            err = error_dict(T, T_world_desired)
-            degenerate = None
+            err = PoseError.between(T, T_world_desired)
+            degenerate, extra = None, {}
             try:
-                cs = servo.step(images, ranges(acq) if ranges else None)
+                cs = servo.step(images, [a.range_m for a in acq] if needs_ranges else None)
                 v = saturate(cs.v_rig, config.max_linear_mps,
                              None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
                 cost, cond = cs.cost, cs.cond
+                extra = dict(getattr(cs, "extra", None) or {})
                 _add_sub_stages(sub, "control", getattr(cs, "timings_ms", None))
             except DegenerateInteraction as exc:
                 degenerate = str(exc)
@@ -286,13 +245,13 @@ def run_loop(
                     res = plant.step(v, config.frame_period_s, it)
             td = time.perf_counter()
             viol = None if res is None else getattr(res, "violation", None)
-            viol_d = viol.to_dict() if hasattr(viol, "to_dict") else viol
             rec = StepRecord(
                 iteration=it, time_s=time_s, T_world_rig=T, error=err, cost=cost, cond=cond, v_rig=np.asarray(v, float),
                 images=images, q=None if res is None else _tolist(getattr(res, "q", None)),
                 margins={} if res is None else dict(getattr(res, "margins", {}) or {}),
-                violation=viol_d,
+                violation=viol,
                 timings_ms={"acquire": 1e3 * (tb - ta), "control": 1e3 * (tc - tb), "plant": 1e3 * (td - tc)},
+                extra=extra,
             )
             for s in sinks:
                 s.on_step(rec)
@@ -303,13 +262,12 @@ def run_loop(
                 outcome, reason = "degenerate", degenerate
                 it += 1
                 break
-            if viol_d is not None:
-                outcome, violation = "violation", viol_d
-                reason = viol.message() if hasattr(viol, "message") else f"{viol_d.get('kind')}: {viol_d.get('detail')}"
+            if viol is not None:
+                outcome, violation, reason = "violation", viol, viol.message()
                 it += 1
                 break
             if stall.update(cost, plant.rig_pose()):
-                ok = cs_criterion(error_dict(np.asarray(plant.rig_pose()), T_world_desired))
+                ok = cs_criterion(PoseError.between(np.asarray(plant.rig_pose()), T_world_desired))
                 outcome = "converged" if ok else "local_minimum"
                 reason = (f"stalled: image error improved < {100 * config.stall_rel:g}% and the rig moved < "
                           f"{1e3 * config.stall_motion_m:g} mm / {config.stall_motion_deg:g} deg over "
@@ -325,7 +283,7 @@ def run_loop(
         raise
     finally:
         T_final = np.asarray(plant.rig_pose(), dtype=float)
-        final = error_dict(T_final, T_world_desired)
+        final = PoseError.between(T_final, T_world_desired)
         n = max(it, 1)
         result = RunResult(
             outcome=outcome, iterations=it, T_world_final=T_final, final_error=final, converged=cs_criterion(final),

@@ -1,1 +1,1 @@
-"""Applications behind the CLI verbs (floor 6)."""
+"""Applications behind the CLI verbs."""

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.rundir import make_dir, write_text
 from twin.timing import median_ms
 
 
@@ -40,10 +41,125 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
     return out
 
 
+def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: int = 0, calib=None,
+                 settings=None, parallel: bool = True, robot: bool = True,
+                 repeats: int = 3, overrides: dict | None = None) -> dict:
+    """Pair rates of the dual-fisheye renderer (not a timed test; ``twin bench`` writes it out).
+
+    For each width: ``repeats`` rounds of ``n`` DH pairs rendered in one process (DHRenderer) and
+    with two render workers (ParallelDHRenderer), at lens poses around the arm's ready
+    configuration (or a free rig in the scene's free box without the arm), and the share of the
+    single-process render time spent outside ``getCameraImage``. The machine is shared: the best
+    round approximates the unloaded rate, the median shows the spread; load averages are recorded.
+
+    Args:
+        widths: image widths per lens (px).
+        n: pairs per round.
+        scene, seed: the scene.
+        calib: rig calibration (default calibration if None).
+        settings: RenderSettings (defaults if None).
+        parallel: also measure ParallelDHRenderer.
+        robot: load the A0509 (when the scene has a mount and the model is available).
+        repeats: rounds per measurement.
+        overrides: scene parameter overrides (e.g. ``{'objects': []}`` for a bare room).
+
+    Returns:
+        ``{'scene', 'seed', 'n', 'repeats', 'robot', 'cpu_count', 'loadavg_start', 'loadavg_end',
+        'settings', 'results': [{'width', 'pairs_per_s_1proc', 'pairs_per_s_1proc_median',
+        'ms_per_pair_1proc', 'share_outside_getcam', 'pairs_per_s_2workers',
+        'pairs_per_s_2workers_median', 'ms_per_pair_2workers', 'tiles_per_lens', 'face_px',
+        'face_equivalents', 'rendered_px_per_lens'}]}``
+    """
+    from twin.calib import load_rig
+    from twin.world.assembly import open_world
+    from twin.world.assembly import ParallelDHRenderer
+    from twin.world.renderer import DHRenderer, settings_record
+    from twin.world.scenes import scene_params
+    from twin.world.settings import RenderSettings
+
+    settings = settings if settings is not None else RenderSettings()
+    load_start = os.getloadavg()
+    with_arm = bool(robot) and scene_params(scene, **(overrides or {})).get("robot_mount") is not None
+    with open_world(scene, seed, overrides=overrides, robot=with_arm) as world:
+        sc, arm, cid = world.scene, world.robot, world.client_id
+        results = []
+        for width in widths:
+            rig = load_rig(calib, width=int(width))
+            poses = _bench_poses(sc, arm, rig, n)
+            r = DHRenderer(cid, rig.cameras, settings)
+            for _, T in poses[:2]:
+                r.render(T)
+            rates, shares = [], []
+            for _ in range(max(1, repeats)):
+                r.reset_stats()
+                t0 = time.perf_counter()
+                for q, T in poses:
+                    if arm is not None:
+                        arm.set_joint_positions(q)
+                    r.render(T)
+                dt = time.perf_counter() - t0
+                rates.append(n / dt)
+                shares.append(1.0 - r.stats["t_getcam_s"] / r.stats["t_total_s"])
+            best = int(np.argmax(rates))
+            res = {
+                "width": int(width),
+                "pairs_per_s_1proc": rates[best],
+                "pairs_per_s_1proc_median": float(np.median(rates)),
+                "ms_per_pair_1proc": 1e3 / rates[best],
+                "share_outside_getcam": shares[best],
+                "tiles_per_lens": [len(pl.tiles) for pl in r.plans],
+                "face_px": [pl.face_px for pl in r.plans],
+                "face_equivalents": [round(pl.pixels / pl.face_px**2, 3) for pl in r.plans],
+                "rendered_px_per_lens": [pl.pixels for pl in r.plans],
+            }
+            if parallel:
+                with ParallelDHRenderer(rig.cameras, settings, scene=sc, robot=arm) as pr:
+                    for q, T in poses[:2]:
+                        pr.render(T, joint_positions=q)
+                    prates = []
+                    for _ in range(max(1, repeats)):
+                        t0 = time.perf_counter()
+                        for q, T in poses:
+                            pr.render(T, joint_positions=q)
+                        prates.append(n / (time.perf_counter() - t0))
+                res["pairs_per_s_2workers"] = max(prates)
+                res["pairs_per_s_2workers_median"] = float(np.median(prates))
+                res["ms_per_pair_2workers"] = 1e3 / max(prates)
+            results.append(res)
+            r.close()
+            if arm is not None:
+                arm.set_joint_positions(poses[0][0])
+        return {"scene": scene, "seed": seed, "overrides": overrides or {}, "n": n, "repeats": repeats,
+                "robot": arm is not None,
+                "cpu_count": os.cpu_count(), "loadavg_start": list(load_start), "loadavg_end": list(os.getloadavg()),
+                "settings": settings_record(settings), "results": results}
+
+
+def _bench_poses(sc, robot, rig, n):
+    """n (q, [T_world_c1, T_world_c2]) states: small deterministic motions around a nominal pose."""
+    from twin.geometry import pose_from_tu
+
+    rng = np.random.default_rng(1234)
+    out = []
+    if robot is not None:
+        q0 = np.asarray(robot.named_configuration("ready"), dtype=float)
+        for _ in range(n):
+            q = q0 + rng.uniform(-0.05, 0.05, q0.shape)
+            robot.set_joint_positions(q)
+            out.append((q, robot.lens_pose_list()))
+        robot.set_joint_positions(q0)
+    else:
+        c = 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1]))
+        for _ in range(n):
+            T_wf = pose_from_tu(c + rng.uniform(-0.05, 0.05, 3), rng.uniform(-5, 5, 3))
+            out.append((None, [T_wf @ T for T in rig.T_flange_camera]))
+    return out
+
+
 def bench_render_section(n: int = 30, renderers=("tiny",)) -> dict:
     """DH pair rates of the renderer (one process and two workers), W = 200 / 300 / 400. The
     TinyRenderer figures at the top level; ``by_renderer[r]`` for every renderer measured."""
-    from twin.world.renderer import RenderSettings, bench_render
+    from twin.world.settings import RenderSettings
 
     out = {}
     for r in renderers:
@@ -53,10 +169,72 @@ def bench_render_section(n: int = 30, renderers=("tiny",)) -> dict:
     return top
 
 
+def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
+    """Median cost of one camera frame's control on the arm plant at the ready pose (ms).
+
+    One frame = flange Jacobian, DLS solve, velocity scaling, 8 substeps (physics: velocity motors
+    + stepSimulation at 240 Hz; kinematic: joint resets) each followed by the limit checks
+    (the last one full), in a DIRECT client with a table box as the only obstacle and a cell box.
+    The commanded twist alternates sign every frame so the arm stays near ready.
+
+    Returns:
+        {"physics_ms", "kinematic_ms", and component medians: "jacobian_ms", "dls_ms",
+        "physics_step_ms", "check_full_ms", "check_substep_ms" (the checks after a 0.01-deg joint
+        move, reset included); "n", "substeps"}.
+    """
+    from twin.plants import ArmPlant, dls_joint_velocities
+    from twin.safety import SafetyConfig, SafetyMonitor
+    from twin.world.assembly import open_world
+    from twin.world.client import add_box_obstacle
+
+    with open_world(None, robot=True) as world:
+        robot = world.robot
+        table = add_box_obstacle(world.client_id, [0.6, 0.8, 0.02], [0.5, 0.0, -0.02])
+        q_ready = robot.named_configuration("ready")
+        cfg = SafetyConfig(cell_box_min=(-0.5, -1.0, 0.0), cell_box_max=(1.2, 1.0, 1.5))
+        rng = np.random.default_rng(seed)
+        v0 = rng.uniform(-1, 1, 6) * np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2])
+        out = {"n": int(n)}
+        for mode in ("physics", "kinematic"):
+            robot.set_joint_positions(q_ready)
+            mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
+            plant = ArmPlant(robot, mon, mode=mode)
+            out["substeps"] = plant.substeps
+            ts = []
+            for i in range(int(n)):
+                v = v0 if i % 2 == 0 else -v0
+                t0 = time.perf_counter()
+                res = plant.step(v, 1.0 / 30.0, i)
+                ts.append(time.perf_counter() - t0)
+                if res.violation is not None:
+                    raise RuntimeError(f"benchmark run hit a limit: {res.violation.message()}")
+            out[f"{mode}_ms"] = 1e3 * float(np.median(ts))
+        robot.set_joint_positions(q_ready)
+        mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
+
+        def med(f, k=max(20, int(n) // 2)):
+            return median_ms(f, k, warmup=False)
+
+        J = robot.jacobian()
+        out["jacobian_ms"] = med(lambda: robot.jacobian())
+        out["dls_ms"] = med(lambda: dls_joint_velocities(J, v0, robot.velocity_limits))
+        qa, qb = q_ready, q_ready + np.radians(0.01)        # a substep's worth of motion, back and forth
+        flip = [qa, qb]
+
+        def moved_check(full):
+            flip.reverse()
+            robot.set_joint_positions(flip[0])
+            mon.check(0, 0.0, full=full)
+
+        out["check_full_ms"] = med(lambda: moved_check(True))       # incl. a joint reset (~0.01 ms)
+        out["check_substep_ms"] = med(lambda: moved_check(False))
+        robot.configure_physics()
+        out["physics_step_ms"] = med(lambda: robot.step_physics(1))
+        return out
+
+
 def bench_arm_frame(n: int = 200) -> dict:
     """One camera frame of arm control: Jacobian, DLS solve, substeps, limit checks."""
-    from twin.safety import bench_control_frame
-
     return bench_control_frame(n=n)
 
 
@@ -71,16 +249,17 @@ def bench_replay(n: int = 300, width: int = 200, workers=(0, 2), renderers=("tin
 
     out = {}
     base = load_run(runs_dir() / "real" / "exp1.yaml")
-    loop = dict(base.loop, max_iterations=int(n), stall_window=int(n))  # no early stop: a fixed count
     for r in renderers:
-        spec = base.with_overrides(width=width, loop=loop, render=dict(base.render, renderer=r))
+        # no early stop: a fixed count of iterations
+        spec = base.with_fields({"camera.width": width, "loop.max_iterations": int(n), "loop.stall_window": int(n),
+                                 "render.renderer": r})
         for w in workers:
             with tempfile.TemporaryDirectory() as d:
                 s = execute(spec, "dhpvs", d, record=True, progress=False, render_workers=w)
             key = f"workers_{w}" if r == "tiny" else f"{r}/workers_{w}"
-            out[key] = {"iterations": s["iterations"], "wall_time_s": round(s["wall_time_s"], 2),
-                        "iterations_per_s": round(s["iterations_per_s"], 1),
-                        "stage_ms": {k: round(v, 2) for k, v in s["timings_ms"].items()}}
+            out[key] = {"iterations": s.iterations, "wall_time_s": round(s.wall_time_s, 2),
+                        "iterations_per_s": round(s.iterations_per_s, 1),
+                        "stage_ms": {k: round(v, 2) for k, v in s.timings_ms.items()}}
     return out
 
 
@@ -104,6 +283,6 @@ def run_bench(sections, out_path: Path, quick: bool = False, renderers=None) -> 
         fn = SECTIONS[name]
         kw = {"renderers": tuple(renderers)} if name in ("render", "replay") else {}
         results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5), **kw) if quick else fn(**kw)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(results, indent=2))
+    make_dir(out_path.parent)
+    write_text(out_path, json.dumps(results, indent=2))
     return results

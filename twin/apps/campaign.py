@@ -45,229 +45,22 @@ Run ids are ordered pose-major, then difficulty, then method; ``--limit K`` take
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
-
-from functools import partial
+from typing import Callable
 
 import click
 
-from twin.photometric import METHODS
-from twin import runfile as _rf
-from twin.runfile import SCENES, RunFileError, RunSpec, parse_run
-
-#: bump when the expansion algorithm changes (part of the config hash: old results are not resumed).
-SAMPLER_VERSION = "twin-campaign-sampler/1"
-#: Table I values as printed in the paper: CS (%), TL, TA, CN (see twin/apps/table.py on units).
-PAPER_METRICS = ("cs", "tl", "ta", "cn")
-
-
-class CampaignError(ValueError):
-    """A malformed campaign file or an impossible sampling; the message names the file and field."""
-
-
-# The field validators of run files, raising CampaignError (same messages: file, field, expectation).
-_err = partial(_rf._err, error=CampaignError)
-_num = partial(_rf._num, error=CampaignError)
-_keys = partial(_rf._keys, error=CampaignError)
-
-
-def _range(path, fld, v, lo_min=0.0, hi_max=None):
-    if not isinstance(v, (list, tuple)) or len(v) != 2:
-        raise _err(path, fld, f"expected [low, high], got {v!r}")
-    a, b = (_num(path, f"{fld}[{i}]", x) for i, x in enumerate(v))
-    if lo_min is not None and a < lo_min:
-        raise _err(path, fld, f"expected low >= {lo_min:g}, got {a!r}")
-    if b < a:
-        raise _err(path, fld, f"expected low <= high, got [{a!r}, {b!r}]")
-    if hi_max is not None and b > hi_max:
-        raise _err(path, fld, f"expected high <= {hi_max:g}, got {b!r}")
-    return (a, b)
-
-
-# ---------------------------------------------------------------------------------- the file
-@dataclass(frozen=True)
-class PoseSampling:
-    """How desired poses and start poses are drawn (see the module docstring)."""
-
-    height_m: tuple = (1.0, 1.6)
-    clearance_m: float = 0.5
-    start_clearance_m: float = 0.3
-    path_clearance_m: float | None = None
-    min_separation_m: float = 0.0
-    yaw_deg: tuple = (-180.0, 180.0)
-    roll_pitch_deg: float = 5.0
-    max_tries: int = 20000
-
-
-@dataclass(frozen=True)
-class Difficulty:
-    """d_k: each |t_i| in t_range_m and each |θu_i| in r_range_deg, random signs."""
-
-    name: str
-    t_range_m: tuple
-    r_range_deg: tuple
-
-
-@dataclass(frozen=True)
-class CampaignSpec:
-    name: str
-    scene: str
-    scene_seed: int
-    n_poses: int
-    seed: int
-    poses: PoseSampling
-    difficulties: tuple  # of Difficulty, d1..dK
-    methods: tuple
-    run: dict  # base run settings (camera, feature, control, loop, render, safety, sensor, calib)
-    title: str = ""
-    paper: dict = field(default_factory=dict)  # method -> d_k -> {cs, tl, ta, cn} as printed in Table I
-    source: str = ""
-
-    def to_dict(self) -> dict:
-        """Normalised, JSON-able form (the config hash is computed from it)."""
-        return {
-            "campaign": self.name, "title": self.title, "scene": {"name": self.scene, "seed": self.scene_seed},
-            "n_poses": self.n_poses, "seed": self.seed,
-            "poses": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.poses.__dict__.items()},
-            "difficulties": {d.name: {"t_range_m": list(d.t_range_m), "r_range_deg": list(d.r_range_deg)}
-                             for d in self.difficulties},
-            "methods": list(self.methods), "run": self.run, "paper": self.paper,
-        }
-
-
-def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
-    """Validate a campaign document (already YAML-loaded); errors name the file and the field."""
-    _keys(path, "", doc, ("campaign", "scene", "n_poses", "seed", "difficulties"),
-          ("title", "poses", "methods", "run", "paper"))
-    name = doc["campaign"]
-    if not isinstance(name, str) or not name or "/" in name:
-        raise _err(path, "campaign", f"expected a non-empty name without '/', got {name!r}")
-    sc = doc["scene"]
-    _keys(path, "scene", sc, ("name",), ("seed",))
-    if sc["name"] not in SCENES:
-        raise _err(path, "scene.name", f"expected one of {', '.join(SCENES)}, got {sc['name']!r}")
-    scene_seed = _num(path, "scene.seed", sc.get("seed", 0), integer=True, nonneg=True)
-    n_poses = _num(path, "n_poses", doc["n_poses"], integer=True, positive=True)
-    seed = _num(path, "seed", doc["seed"], integer=True, nonneg=True)
-
-    ps = doc.get("poses", {}) or {}
-    defaults = PoseSampling()
-    _keys(path, "poses", ps, (), tuple(defaults.__dict__))
-    kw = {}
-    if "height_m" in ps:
-        kw["height_m"] = _range(path, "poses.height_m", ps["height_m"], lo_min=None)
-    if "yaw_deg" in ps:
-        kw["yaw_deg"] = _range(path, "poses.yaw_deg", ps["yaw_deg"], lo_min=-180.0, hi_max=180.0)
-    for k in ("clearance_m", "start_clearance_m", "min_separation_m"):
-        if k in ps:
-            kw[k] = _num(path, f"poses.{k}", ps[k], nonneg=True)
-    if ps.get("path_clearance_m") is not None:
-        kw["path_clearance_m"] = _num(path, "poses.path_clearance_m", ps["path_clearance_m"], nonneg=True)
-    if "roll_pitch_deg" in ps:
-        kw["roll_pitch_deg"] = _num(path, "poses.roll_pitch_deg", ps["roll_pitch_deg"], nonneg=True)
-        if kw["roll_pitch_deg"] > 90:
-            raise _err(path, "poses.roll_pitch_deg", f"expected at most 90, got {kw['roll_pitch_deg']!r}")
-    if "max_tries" in ps:
-        kw["max_tries"] = _num(path, "poses.max_tries", ps["max_tries"], integer=True, positive=True)
-    poses = PoseSampling(**kw)
-
-    dd = doc["difficulties"]
-    if not isinstance(dd, dict) or not dd:
-        raise _err(path, "difficulties", f"expected a mapping d1: {{t_range_m, r_range_deg}}, d2: ..., got {dd!r:.60}")
-    diffs = []
-    for i, (k, d) in enumerate(dd.items(), start=1):
-        if k != f"d{i}":
-            raise _err(path, f"difficulties.{k}", f"expected the difficulties named d1, d2, ... in order; entry {i} is {k!r}")
-        _keys(path, f"difficulties.{k}", d, ("t_range_m", "r_range_deg"))
-        diffs.append(Difficulty(k, _range(path, f"difficulties.{k}.t_range_m", d["t_range_m"]),
-                                _range(path, f"difficulties.{k}.r_range_deg", d["r_range_deg"], hi_max=180.0)))
-
-    methods = _rf.parse_methods(path, doc, error=CampaignError)
-    if len(set(methods)) != len(methods):
-        raise _err(path, "methods", f"expected distinct methods, got {methods!r}")
-
-    run = doc.get("run", {}) or {}
-    _keys(path, "run", run, (), ("camera", "feature", "control", "loop", "render", "safety", "sensor", "calib"))
-    run = json.loads(json.dumps(run))  # plain data (hashable as JSON)
-
-    paper = doc.get("paper", {}) or {}
-    _keys(path, "paper", paper, (), METHODS)
-    for m, per in paper.items():
-        _keys(path, f"paper.{m}", per, (), [d.name for d in diffs])
-        for dk, vals in per.items():
-            _keys(path, f"paper.{m}.{dk}", vals, (), PAPER_METRICS)
-            for mk, v in vals.items():
-                _num(path, f"paper.{m}.{dk}.{mk}", v, nonneg=True)
-
-    spec = CampaignSpec(name=name, title=str(doc.get("title", "")), scene=sc["name"], scene_seed=scene_seed,
-                        n_poses=n_poses, seed=seed, poses=poses, difficulties=tuple(diffs), methods=tuple(methods),
-                        run=run, paper=paper, source=str(path))
-    base_run_doc(spec, (0.0,) * 6, (0.0,) * 6, "check")  # validates the run settings now
-    return spec
-
-
-def load_campaign(path) -> CampaignSpec:
-    """Read and validate a campaign file."""
-    from twin.yamlio import read_yaml
-
-    path = Path(path)
-    return parse_campaign(read_yaml(path, "campaign file", CampaignError), path)
-
-
-def base_run_doc(spec: CampaignSpec, desired, displacement, run_id: str, width: int | None = None) -> RunSpec:
-    """The RunSpec of one campaign run: the campaign's ``run`` settings, plant 'free' at the desired
-    pose (t, θu), the displacement; validated by :func:`twin.runfile.parse_run` (its errors are
-    reported against the campaign file's ``run.*`` fields)."""
-    run = spec.run
-    cam = dict(run.get("camera", {}) or {})
-    if width is not None:
-        cam["width"] = int(width)
-    if run.get("calib") is not None:
-        cam["calib"] = run["calib"]
-    doc = {
-        "experiment": f"{spec.name}-{run_id}",
-        "title": f"{spec.name} {run_id}",
-        "scene": {"name": spec.scene, "seed": spec.scene_seed},
-        "plant": {"kind": "free", "desired_pose": {"t_m": list(desired[:3]), "thetau_deg": list(desired[3:])}},
-        "displacement": {"t_m": list(displacement[:3]), "thetau_deg": list(displacement[3:])},
-        "methods": list(spec.methods),
-        "camera": cam,
-        "seed": spec.seed,
-    }
-    for k in ("feature", "control", "loop", "render", "safety", "sensor"):
-        if run.get(k) is not None:
-            doc[k] = run[k]
-    try:
-        return parse_run(doc, spec.source)
-    except RunFileError as exc:
-        msg = str(exc)
-        pre = f"{spec.source}: field '"
-        if msg.startswith(pre):  # the run settings live under run.* (camera.calib is run.calib)
-            rest = msg[len(pre):]
-            rest = rest.replace("camera.calib", "calib", 1) if rest.startswith("camera.calib") else rest
-            msg = f"{pre}run.{rest}"
-        raise CampaignError(msg) from None
-
-
-def config_hash(spec: CampaignSpec, width: int | None = None) -> str:
-    """sha256 of everything that determines the runs (not the title or the paper's values; the
-    ``--width`` override is included; ``--limit`` is not: it only selects a prefix)."""
-    d = spec.to_dict()
-    d.pop("title")
-    d.pop("paper")
-    d["width_override"] = width
-    d["sampler"] = SAMPLER_VERSION
-    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+from twin.campaignfile import (CampaignError, CampaignSpec, config_hash, load_campaign,  # noqa: F401 - the campaign's
+                               parse_campaign, run_spec)                                  # file, used with it
+from twin.records import RunSummary
+from twin.runfile import RunSpec
 
 
 # ---------------------------------------------------------------------------------- expansion
@@ -310,17 +103,12 @@ def free_space(spec: CampaignSpec) -> _FreeSpace:
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
                           lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
-    from twin.world.client import connect_direct, disconnect
-    from twin.world.scenes import build_scene
+    from twin.world.assembly import open_world
 
-    cid = connect_direct()
-    try:
-        scene = build_scene(cid, spec.scene, seed=spec.scene_seed)
-    except BaseException:
-        disconnect(cid)
-        raise
-    boxes = list(getattr(scene, "free_boxes", {}).values()) or [scene.free_box]
-    return _FreeSpace(boxes, scene.cell_box, scene.clearance, lambda: disconnect(cid))
+    world = open_world(spec.scene, spec.scene_seed)
+    scene = world.scene
+    boxes = list(scene.free_boxes.values()) or [scene.free_box]
+    return _FreeSpace(boxes, scene.cell_box, scene.clearance, world.close)
 
 
 def sample_poses(spec: CampaignSpec, space: _FreeSpace):
@@ -411,7 +199,7 @@ def expand(spec: CampaignSpec, width: int | None = None, space: _FreeSpace | Non
             for m in spec.methods:
                 rid = f"p{p:02d}-{d.name}-{m}"
                 if rs is None:
-                    rs = base_run_doc(spec, desired, disp, f"p{p:02d}-{d.name}", width)
+                    rs = run_spec(spec, desired, disp, f"p{p:02d}-{d.name}", width)
                 runs.append(CampaignRun(len(runs), rid, p, d.name, m, rs))
     return runs
 
@@ -447,7 +235,7 @@ def _worker_init(stop_event, ppid: int) -> None:
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
 
 
-def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str) -> dict:
+def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str) -> RunSummary:
     """One campaign run in a worker (pool or Ray): :func:`twin.apps.run.execute` without a recording."""
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
     from twin.apps.run import execute
@@ -726,11 +514,11 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
                             store.record_error(r.run_id, r.seq, r.pose, r.difficulty, r.method, error)
                             n_err += 1
                             bar.update(r.run_id, f"ERROR {error}")
-                        elif summary is not None and summary.get("outcome") != "interrupted":
+                        elif summary is not None and summary.outcome != "interrupted":
                             store.record_done(r.run_id, r.seq, r.pose, r.difficulty, r.method, summary)
                             n_now += 1
-                            bar.update(r.run_id, f"{summary['outcome']}, CS {'yes' if summary['converged'] else 'no'}, "
-                                                 f"{summary['iterations']} it")
+                            bar.update(r.run_id, f"{summary.outcome}, CS {'yes' if summary.converged else 'no'}, "
+                                                 f"{summary.iterations} it")
     finally:
         bar.close()
         if backend is not None:
@@ -758,7 +546,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
 def campaign(config, workers, width, limit, out, resume, ray_address, dry_run):
     """Run the campaign CONFIG (e.g. runs/sim/table1.yaml) into DIR/results.sqlite."""
     from twin.campaign_store import CampaignStoreError
-    from twin.cli import fail, input_errors
+    from twin.apps.cliutil import fail, input_errors
 
     try:
         if dry_run:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from twin.apps.cliutil import Finite, fail, input_errors
+
 from twin.geometry import make_pose, pose_from_tu, se3_exp, se3_log
 
 
@@ -86,23 +88,24 @@ def tube_fraction(robot, monitor, T_world_desired, D, qs, tube_m=0.25, tube_deg=
 
 
 def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200,
-                               tube_m: float = 0.25, tube_deg: float = 15.0):
-    """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible."""
+                               tube_m: float = 0.25, tube_deg: float = 15.0, safety=None, scene_seed: int = 0,
+                               stop=None):
+    """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible.
+
+    Args:
+        safety: the run's SafetyConfig (default limits if None; the scene's cell box where it sets none).
+        scene_seed: the scene's texture seed (the people are left out: the run checks them itself).
+        stop: a StopFlag checked between candidates (the search ends early, with the best so far).
+    """
+    from twin.cell import scene_safety
     from twin.plants import _newton_ik
     from twin.safety import SafetyConfig, SafetyMonitor
-    from twin.world.robot import A0509
-    from twin.world.scenes import build_scene
+    from twin.world.assembly import open_world
 
-    from twin.world.client import connect_direct, disconnect
-
-    cid = connect_direct()
-    try:
-        scene = build_scene(cid, scene_name, 0, people=[])
-        robot = A0509.load(cid, scene.T_world_base)
-        box = scene.cell_box
-        monitor = SafetyMonitor(robot, SafetyConfig(cell_box_min=tuple(box[0]), cell_box_max=tuple(box[1])),
-                                obstacles=scene.obstacles, floor_z=scene.floor_z, table_top_z=scene.table_top_z,
-                                table_xy_box=scene.table_xy_box)
+    with open_world(scene_name, scene_seed, overrides={"people": []}, robot=True) as world:
+        scene, robot = world.scene, world.robot
+        monitor = SafetyMonitor(robot, scene_safety(safety or SafetyConfig(), scene), obstacles=scene.obstacles,
+                                floor_z=scene.floor_z, table_top_z=scene.table_top_z, table_xy_box=scene.table_xy_box)
         q_ready = robot.named_configuration("ready")
         robot.set_joint_positions(q_ready)
         R_ready = robot.flange_pose()[:3, :3]
@@ -111,6 +114,8 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
         rng = np.random.default_rng(seed)
         best = None
         for _ in range(n_samples):
+            if stop is not None and stop.is_set():
+                break
             yaw = rng.uniform(-np.pi, np.pi)
             r = rng.uniform(0.30, 0.70)
             az = rng.uniform(-np.pi / 2, np.pi / 2)
@@ -136,30 +141,37 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
                 best = (score, q_star.copy())
         return None if best is None else {"q_star_rad": best[1], "min_manipulability": best[0][1],
                                           "min_distance_m": best[0][2], "tube_fraction": best[0][3]}
-    finally:
-        disconnect(cid)
+
 
 
 @click.command("plan-desired")
 @click.argument("run_file")
-@click.option("--samples", default=300, show_default=True, help="candidate desired flange poses")
-@click.option("--seed", default=0, show_default=True)
-@click.option("--tube", "tube_m", default=0.25, show_default=True, help="tube half-width around the path (m); 0: off")
-@click.option("--tube-deg", "tube_deg", default=15.0, show_default=True, help="tube half-angle around the path (deg); 0: off")
+@click.option("--samples", default=300, show_default=True, type=click.IntRange(1, 100_000),
+              help="candidate desired flange poses")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**63 - 1))
+@click.option("--tube", "tube_m", default=0.25, show_default=True, type=Finite(0.0, 2.0),
+              help="tube half-width around the path (m); 0: off")
+@click.option("--tube-deg", "tube_deg", default=15.0, show_default=True, type=Finite(0.0, 90.0),
+              help="tube half-angle around the path (deg); 0: off")
 def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
-    """Print a desired arm configuration q* (deg) for RUN_FILE's scene and displacement."""
-    from twin.cli import fail, input_errors
+    """Print a desired arm configuration q* (deg) for RUN_FILE's scene, displacement and limits
+    (its safety section and scene seed)."""
     from twin.runfile import load_run
-    from twin.world.scenes import SceneError
+    from twin.servo import StopFlag, stop_on_signals
 
+    stop = StopFlag()
     try:
         spec = load_run(run_file)
         if spec.plant.kind != "arm":
             fail(f"{run_file}: field 'plant.kind': q* is planned for the arm, got {spec.plant.kind!r}")
-        res = find_desired_configuration(spec.scene, spec.displacement.t_m, spec.displacement.thetau_deg, seed, samples,
-                                         tube_m, tube_deg)
-    except (*input_errors(), SceneError) as exc:
+        with stop_on_signals(stop):
+            res = find_desired_configuration(spec.scene.name, spec.displacement.t_m, spec.displacement.thetau_deg, seed,
+                                             samples, tube_m, tube_deg, safety=spec.safety, scene_seed=spec.scene.seed,
+                                             stop=stop)
+    except input_errors() as exc:
         fail(str(exc))
+    if stop.is_set():
+        click.echo(f"interrupted ({stop.signal_name}): the best of the candidates tried so far", err=True)
     if res is None:
         fail(f"{run_file}: no feasible desired configuration in {samples} samples")
     click.echo(f"desired_joints_deg: {np.round(np.degrees(res['q_star_rad']), 1).tolist()}   "

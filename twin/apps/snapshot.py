@@ -4,9 +4,12 @@ person can look at what the twin sees."""
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 import numpy as np
+
+from twin.validate import InputError
 
 
 def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 200, seed: int = 0,
@@ -15,71 +18,87 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
 
     Args:
         scene: scene name.
-        joints_deg: the arm's six joint angles (deg); default: the 'ready' configuration.
-        pose: (x, y, z, rx, ry, rz) = T_world_flange (m, theta*u in deg) of a free rig (no arm).
+        joints_deg: the arm's six joint angles (deg), within the URDF limits; default: the 'ready'
+            configuration.
+        pose: (x, y, z, rx, ry, rz) = T_world_flange (m, theta*u in deg) of a free rig (no arm),
+            inside the scene's cell box.
         width: image width per lens (px); the height equals the width.
         seed: scene texture seed.
         calib: rig calibration YAML (default: ``$TWIN_CALIB`` or the repository's file).
         time_s: scene time (moves the people of ``lab_people``).
         iteration: servo iteration (selects the light of a light schedule, e.g. ``hall``).
-        settings: :class:`twin.world.renderer.RenderSettings` (default settings if None).
+        settings: :class:`twin.world.settings.RenderSettings` (the scene's light if its light is None).
+
+    Raises:
+        InputError: joints outside their limits, a pose outside the scene, both given, a scene without
+        a robot for ``joints_deg``.
     """
     from twin.calib import load_rig
+    from twin.cell import R_WORLD_RIG_DEFAULT
     from twin.geometry import make_pose, pose_from_tu
-    from twin.world.renderer import DHRenderer, lens_pose_list
-    from twin.world.scenes import build_scene
+    from twin.world.assembly import open_world
+    from twin.world.catalog import base_pose_from_params, scene_params
 
     if joints_deg is not None and pose is not None:
-        raise click.UsageError("give --joints or --pose, not both")
+        raise InputError("--joints and --pose: give one of them, not both")
     rig = load_rig(calib, width=int(width))
-    from twin.world.client import connect_direct, disconnect
-
-    cid = connect_direct()
-    try:
-        sc = build_scene(cid, scene, seed=seed)
+    has_mount = base_pose_from_params(scene_params(scene)) is not None
+    if joints_deg is not None and not has_mount:
+        raise InputError(f"--joints: scene {scene!r} has no robot: use --pose")
+    arm = pose is None and has_mount
+    with open_world(scene, seed, robot=arm, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera,
+                    settings=settings) as world:
+        sc = world.scene
         sc.set_time(time_s)
-        if pose is None and sc.T_world_base is None and joints_deg is None:
-            # No arm in this scene: a free rig at the centre of the free box, oriented as the arm's
-            # ready configuration holds it (flange z horizontal, lenses looking sideways).
-            c = 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1]))
-            T_wf = make_pose(np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), c)
-            lens_poses = [T_wf @ T for T in rig.T_flange_camera]
+        if arm:
+            robot = world.robot
+            if joints_deg is None:
+                q = robot.named_configuration("ready")
+            else:
+                q = np.radians(np.asarray(joints_deg, float))
+                for name, qi, lo, hi in zip(robot.joint_names, q, robot.lower, robot.upper):
+                    if not lo <= qi <= hi:
+                        raise InputError(f"--joints: {name} at {np.degrees(qi):g} deg is outside its limits "
+                                         f"[{np.degrees(lo):g}, {np.degrees(hi):g}] deg")
+            robot.set_joint_positions(q)
+            T_wf = robot.flange_pose()
         elif pose is not None:
             T_wf = pose_from_tu(pose[:3], pose[3:])
-            lens_poses = [T_wf @ T for T in rig.T_flange_camera]
+            lo, hi = sc.cell_box
+            if np.any(T_wf[:3, 3] < lo) or np.any(T_wf[:3, 3] > hi):
+                raise InputError(f"--pose: {np.round(T_wf[:3, 3], 3).tolist()} is outside scene {scene!r}'s cell box "
+                                 f"{np.asarray(sc.cell_box).round(3).tolist()}")
         else:
-            if sc.T_world_base is None:
-                raise click.UsageError(f"scene {scene!r} has no robot: use --pose")
-            from twin.world.robot import A0509
-
-            robot = A0509.load(cid, T_world_base=sc.T_world_base)
-            q = robot.named_configuration("ready") if joints_deg is None else np.radians(np.asarray(joints_deg, float))
-            robot.set_joint_positions(q)
-            lens_poses = lens_pose_list(robot)
-        renderer = DHRenderer(cid, rig.cameras, settings)
-        out = renderer.render(lens_poses, light=sc.light_at(iteration))
+            # No arm in this scene: a free rig at the centre of the free box, oriented as the arm's
+            # ready configuration holds it (flange z horizontal, lenses looking sideways).
+            T_wf = make_pose(R_WORLD_RIG_DEFAULT, 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1])))
+        out = world.render(T_wf, iteration)
         halves = []
-        for cam, plan, li in zip(rig.cameras, renderer.plans, out):
+        for cam, plan, li in zip(rig.cameras, world.renderer.plans, out):
             visible = cam.mask(border=0) & plan.content
             halves.append(np.where(visible, np.clip(np.rint(li.image), 0, 255), 0).astype(np.uint8))
         return np.hstack(halves)
-    finally:
-        disconnect(cid)
+
+
+from twin.apps.cliutil import Finite, fail, input_errors  # noqa: E402 - the CLI's flag types
+from twin.world.catalog import SCENE_NAMES  # noqa: E402
 
 
 @click.command("snapshot")
-@click.option("--scene", default="lab", show_default=True, help="lab, lab_people, hall or house")
-@click.option("--joints", nargs=6, type=float, default=None, metavar="Q1 .. Q6",
+@click.option("--scene", default="lab", show_default=True, type=click.Choice(SCENE_NAMES))
+@click.option("--joints", nargs=6, type=Finite(), default=None, metavar="Q1 .. Q6",
               help="arm joint angles in degrees (default: the 'ready' configuration)")
-@click.option("--pose", nargs=6, type=float, default=None, metavar="X Y Z RX RY RZ",
+@click.option("--pose", nargs=6, type=Finite(), default=None, metavar="X Y Z RX RY RZ",
               help="free rig without the arm: T_world_flange, m and theta*u in degrees")
 @click.option("--width", default=200, show_default=True, type=click.IntRange(16, 4096), help="px per lens")
-@click.option("--seed", default=0, show_default=True, help="scene texture seed")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1), help="scene texture seed")
 @click.option("--calib", default=None, type=click.Path(dir_okay=False),
               help="rig calibration (default: $TWIN_CALIB or calib/insta360_one_x2.yaml)")
-@click.option("--time", "time_s", default=0.0, show_default=True, help="scene time (s), moves people")
-@click.option("--iteration", default=0, show_default=True, help="servo iteration (light schedule)")
-@click.option("--out", required=True, type=click.Path(dir_okay=False), help="output PNG")
+@click.option("--time", "time_s", default=0.0, show_default=True, type=Finite(-1e6, 1e6),
+              help="scene time (s), moves people")
+@click.option("--iteration", default=0, show_default=True, type=click.IntRange(0, 1_000_000),
+              help="servo iteration (light schedule)")
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="output PNG (a .png file)")
 @click.option("--renderer", type=click.Choice(["tiny", "gl"]), default="tiny", show_default=True,
               help="see 'twin replay --help'")
 def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, renderer):
@@ -87,16 +106,22 @@ def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, re
     fisheye circles)."""
     import cv2
 
-    from twin.cli import fail, input_errors
-    from twin.world.renderer import RenderSettings
+    from twin.rundir import OutputError, make_dir
+    from twin.world.settings import RenderSettings
 
     try:
+        if not out.lower().endswith(".png"):
+            raise InputError(f"--out: expected a .png file, got {out!r:.80}")
+        make_dir(Path(out).parent)
         img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
-                             time_s, iteration, settings=RenderSettings(renderer=renderer))
+                             time_s, iteration, settings=RenderSettings(renderer=renderer, light=None))
+        ok, buf = cv2.imencode(".png", img)
+        try:
+            Path(out).write_bytes(buf.tobytes())
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
     except input_errors() as exc:
         fail(str(exc))
-    if not cv2.imwrite(out, img):
-        raise click.ClickException(f"cannot write {out}")
     click.echo(f"wrote {out} ({img.shape[1]}x{img.shape[0]}, scene {scene}, seed {seed})", err=True)
 
 

@@ -31,11 +31,12 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from pathlib import Path
 
 import click
+
+from twin.rundir import read_run, write_text
 
 LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS_c1", "hpvs-c2": "HPVS_c2"}
 METRICS = (("cs_pct", "CS", "%", 0), ("tl_m", "TL", "m", 2), ("ta_m2", "TA", "m²", 3), ("cn", "CN", "", 2))
@@ -162,21 +163,6 @@ def _csv(agg_all, agg_cs, paper, methods, difficulties) -> str:
     return buf.getvalue()
 
 
-def _trajectory(out_dir: Path, run_id: str, summary: dict):
-    """(N, 3) rig-origin path from DIR/runs/<id>/trace.npz (plus the final pose), or None."""
-    import numpy as np
-
-    f = out_dir / "runs" / run_id / "trace.npz"
-    if not f.exists():
-        return None
-    with np.load(f) as z:
-        P = np.asarray(z["T_world_rig"])[:, :3, 3]
-    fin = summary.get("T_world_final")
-    if fin is not None:
-        P = np.vstack([P, np.asarray(fin)[:3, 3]])
-    return P
-
-
 def figure(path: Path, out_dir: Path, rows, agg, paper, methods, difficulties, n_traj: int = 3) -> None:
     """Grouped bars of CS per difficulty and method (paper values as black ticks), and the rig
     paths of every method for the first ``n_traj`` poses (3D, with the straight line), each at the
@@ -222,13 +208,14 @@ def figure(path: Path, out_dir: Path, rows, agg, paper, methods, difficulties, n
         for m in methods:
             rid = f"p{p:02d}-{hardest}-{m}"
             r = by_id.get(rid)
-            if r is None:
+            run_dir = out_dir / "runs" / rid
+            if r is None or not (run_dir / "summary.json").is_file():
                 continue
-            s = json.loads(r["summary_json"])
-            P = _trajectory(out_dir, rid, s)
-            if P is None:
+            run = read_run(run_dir)
+            P = run.positions()
+            if run.pose("T_world_start") is None or run.pose("T_world_desired") is None or len(P) < 2:
                 continue
-            start, goal = np.asarray(s["T_world_start"])[:3, 3], np.asarray(s["T_world_desired"])[:3, 3]
+            start, goal = run.pose("T_world_start")[:3, 3], run.pose("T_world_desired")[:3, 3]
             pts.append(P)
             ax3.plot(P[:, 0], P[:, 1], P[:, 2], color=colors.get(m), lw=1.2,
                      label=f"{LABELS.get(m, m)} ({'CS' if r['cs'] else 'fail'}, TL {r['tl_m']:.2f} m)")
@@ -289,8 +276,8 @@ def build_table(out_dir, png: bool = True) -> str:
           "in a unit ≥ 13× smaller than TL's squared (dm² or cm² with TL in m; the paper does not say). The paper's "
           "numbers are shown as printed: compare TL directly, TA only by the ordering of the methods.", ""]
     text = "\n".join(md)
-    (out_dir / "table.md").write_text(text)
-    (out_dir / "table.csv").write_text(_csv(agg_all, agg_cs, paper, methods, difficulties))
+    write_text(out_dir / "table.md", text)
+    write_text(out_dir / "table.csv", _csv(agg_all, agg_cs, paper, methods, difficulties))
     if png:
         figure(out_dir / "table.png", out_dir, rows, agg_all, paper, methods, difficulties)
     return text
@@ -302,7 +289,7 @@ def build_table(out_dir, png: bool = True) -> str:
 def table(out_dir, no_png):
     """Aggregate DIR/results.sqlite into the paper's Table I (table.md, table.csv, table.png)."""
     from twin.campaign_store import CampaignStoreError
-    from twin.cli import fail
+    from twin.apps.cliutil import fail
 
     try:
         text = build_table(out_dir, png=not no_png)

@@ -1,4 +1,4 @@
-"""Sinks (floor 5): consume the servo loop's StepRecords and turn them into files and displays."""
+"""Sinks: consume the servo loop's StepRecords and turn them into files and displays."""
 
 
 class Sink:

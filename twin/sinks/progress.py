@@ -23,7 +23,7 @@ class ProgressSink(Sink):
         rate = (r.iteration + 1) / el if el > 0 else 0.0
         self.stream.write(
             f"\r{self.label}: it {r.iteration:4d}/{self.max}  |e|^2 {r.cost:10.4g}  "
-            f"err {r.error['t_norm_mm']:7.1f} mm {r.error['r_norm_deg']:5.2f} deg  {rate:5.1f} it/s "
+            f"err {r.error.t_norm_mm:7.1f} mm {r.error.r_norm_deg:5.2f} deg  {rate:5.1f} it/s "
         )
         self.stream.flush()
 

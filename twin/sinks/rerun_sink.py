@@ -175,9 +175,9 @@ class RerunSink(Sink):
             rec.log("conditioning/cond", rr.Scalars(r.cond))
         rec.log("velocity", rr.Scalars(np.asarray(r.v_rig, dtype=float)))
         for k, name in enumerate(("tx", "ty", "tz")):
-            rec.log(f"pose_error/{name}_mm", rr.Scalars(r.error["t_mm"][k]))
+            rec.log(f"pose_error/{name}_mm", rr.Scalars(r.error.t_mm[k]))
         for k, name in enumerate(("rx", "ry", "rz")):
-            rec.log(f"pose_error/{name}_deg", rr.Scalars(r.error["r_deg"][k]))
+            rec.log(f"pose_error/{name}_deg", rr.Scalars(r.error.r_deg[k]))
         for k, val in r.margins.items():
             if isinstance(val, (int, float)) and np.isfinite(val):
                 rec.log(f"safety/{k}", rr.Scalars(float(val)))
@@ -198,15 +198,9 @@ class RerunSink(Sink):
                 rec.log("world/robot/joint_transforms", joint.compute_transform(float(qi), clamp=False))
         if r.violation is not None:
             v = r.violation
-            try:
-                from twin.safety import Violation
-
-                text = Violation(**v).message()
-            except Exception:  # noqa: BLE001 - fall back to the raw record
-                text = f"{v.get('kind')}: {v.get('detail')}"
-            rec.log("events", rr.TextLog(f"violation {text}", level="ERROR"))
+            rec.log("events", rr.TextLog(f"violation {v.message()}", level="ERROR"))
             p = np.asarray(r.T_world_rig)[:3, 3]
-            rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[str(v.get("kind"))]))
+            rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[v.kind]))
 
     def _end(self, result):
         rr = self.rr

@@ -1,1 +1,1 @@
-"""PyBullet world: robot, scenes, textures, renderer (floor 2)."""
+"""The PyBullet world: client, scenes, the robot, renderers; nothing here imports from the floors above."""

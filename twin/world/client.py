@@ -22,7 +22,7 @@ def connect_direct() -> int:
 
 def disconnect(client_id: int) -> None:
     """Close a client (no error if it is already closed)."""
-    from twin.world.visuals import forget
+    from twin.world.meshes import forget
 
     _CAMERA_CALLS.pop(client_id, None)
     forget(client_id)

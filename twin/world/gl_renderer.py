@@ -4,7 +4,7 @@ machine) instead of PyBullet's TinyRenderer, from the same PyBullet world.
 What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
 
 * geometry: every visual shape of every body at its current PyBullet pose (in-memory meshes as
-  registered by the scene builder, :mod:`twin.world.visuals`; URDF meshes and boxes from
+  registered by the scene builder, :mod:`twin.world.meshes`; URDF meshes and boxes from
   ``getVisualShapeData``, placed at the URDF link frame times the visual frame -- for a base,
   PyBullet's base pose times the inverse local inertial frame --, vertices scaled, normals only
   rotated, as TinyRenderer does); back faces culled; bodies added or removed are picked up;
@@ -28,7 +28,8 @@ import numpy as np
 import pybullet as p
 
 from twin.geometry import invert, pose_from_quat
-from twin.world.visuals import load_obj, mesh_of, texture_path
+from twin.validate import InputError
+from twin.world.meshes import box_mesh, load_obj, mesh_of, texture_path
 
 _VERTEX = """
 #version 330
@@ -79,8 +80,6 @@ void main() {
 
 
 def _box(half):
-    from twin.world.scenes import box_mesh
-
     V, I, UV, N = box_mesh(half)
     return V[I], N[I], UV[I]
 
@@ -90,8 +89,8 @@ def _transform(geo, T):
     return V @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T, UV, L, C
 
 
-class GLUnavailable(RuntimeError):
-    """Renderer 'gl' cannot run here (moderngl missing or no EGL context)."""
+class GLUnavailable(InputError):
+    """Renderer 'gl' cannot run here (moderngl missing or no EGL context): one line, exit 2."""
 
 
 def gl_available() -> bool:
@@ -290,7 +289,7 @@ class GLTiles:
     def tile(self, width: int, height: int, view: list, proj: list, light, with_depth: bool = False):
         """One tile: ((height, width, 3) float32 RGB 0-255 rows top-down, (height, width) float32
         OpenGL depth or None). ``view`` and ``proj`` are column-major 4x4 lists as for
-        ``getCameraImage``; ``light`` a :class:`twin.world.renderer.LightSettings`. Call
+        ``getCameraImage``; ``light`` a :class:`twin.world.settings.LightSettings`. Call
         :meth:`sync` after the world moved."""
         V = np.asarray(view, float).reshape(4, 4).T
         P = np.asarray(proj, float).reshape(4, 4).T

@@ -6,7 +6,7 @@ that the fisheye image needs (out to ``render_fov_deg``). The tiles are converte
 into one float32 atlas, and one ``cv2.remap`` with maps precomputed from the UCM model
 (``UnifiedCamera.unproject``) produces the fisheye image.
 
-Facts this relies on (``facts/toolchain.md`` and the TinyRenderer sources):
+What this relies on (measured here, and read in the TinyRenderer sources of bullet3):
 
 * TinyRenderer samples pixel column ``i`` of a ``w``-wide image at NDC ``x = 2 i / w - 1`` and
   row ``j`` at NDC ``y = 2 (h - 1 - j) / h - 1`` (integer sample positions, rows top-down), so
@@ -17,11 +17,10 @@ Facts this relies on (``facts/toolchain.md`` and the TinyRenderer sources):
   faces join without seams. Light settings persist inside a client: every call passes them all.
 * The depth buffer is the OpenGL one, d = (1/n - 1/z) / (1/n - 1/f), z along the tile's axis.
 * TinyRenderer's output is not always a pure function of its inputs: it also depends on the parity
-  of the number of getCameraImage calls made before in the same client (measured: identical calls
-  in a row alternate between two images; a call in another client changes nothing; a pair of calls
-  in between changes nothing). It shows rarely: in 3 of 4,460 (state, tile) renders of a
-  446-iteration exp5 run in the lab, as 1 px differing by 1 DN -- enough to make a 1-process run
-  and a 2-worker run part after 220 iterations. ``history_guard`` (default on) pins the parity:
+  of the number of getCameraImage calls made before in the same client (identical calls in a row
+  alternate between two images; a call in another client or a pair of calls in between changes
+  nothing). It shows rarely, as single pixels 1 DN apart (docs/renderer.md), but enough to make a
+  1-process run and a 2-worker run part. ``history_guard`` (default on) pins the parity:
   every lens render starts at an even count of calls in its client (a 1 x 1 call that sees
   nothing when the count is odd, ~0.5 ms, about once per lens), so tile k of a lens is always
   rendered at parity k mod 2. The count is kept by :func:`twin.world.client.camera_image`, which
@@ -35,24 +34,21 @@ gamma handling), 0-255.
 from __future__ import annotations
 
 import math
-import os
 import time
-import traceback
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import pybullet as p
 
-from twin.world.client import camera_calls, camera_image, connect_direct, disconnect
-
-#: ITU-R BT.601 luma weights for R, G, B.
-GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+from twin.records import LensImage
+from twin.world.client import camera_calls, camera_image
+from twin.world.settings import GREY_WEIGHTS, LightSettings, RenderSettings
 
 #: Cost of one getCameraImage call in rendered-pixel equivalents, used to decide whether splitting
-#: a partial side face into several tiles pays. Measured: ~0.2 ms per call in a bare room, ~0.5 ms
-#: in the lab, +0.6 ms with the arm (TinyRenderer transforms every triangle of the world on every
-#: call), at ~0.3-0.5 us per rendered pixel. With these costs one tile per face is always best.
+#: a partial side face into several tiles pays (TinyRenderer transforms every triangle of the
+#: world on every call; docs/renderer.md has the measured costs): with them one tile per face is
+#: always best.
 CALL_OVERHEAD_PX = 1500
 
 # Cube faces around a lens frame (z optical axis, x along +u, y along +v):
@@ -65,157 +61,6 @@ _FACES = (
     ("up", (0, -1, 0), (1, 0, 0), (0, 0, 1)),
     ("back", (0, 0, -1), (-1, 0, 0), (0, 1, 0)),
 )
-
-
-# --------------------------------------------------------------------------------------------
-# Settings
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LightSettings:
-    """TinyRenderer's single directional light plus ambient term (all passed on every call).
-
-    Attributes:
-        direction: direction *towards* the light in the world frame (normalised by TinyRenderer).
-        color: RGB multiplier of the diffuse and specular terms (not of the ambient term).
-        ambient, diffuse, specular: coefficients (see the module docstring for the formula).
-        shadow: shadow mapping (2.5x slower and shadow acne: off by default).
-        distance: light distance, used only by the shadow map.
-    """
-
-    direction: tuple = (0.35, 0.25, 0.9)
-    color: tuple = (1.0, 1.0, 1.0)
-    ambient: float = 0.6
-    diffuse: float = 0.5
-    specular: float = 0.0
-    shadow: bool = False
-    distance: float = 10.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "direction", tuple(float(x) for x in self.direction))
-        object.__setattr__(self, "color", tuple(float(x) for x in self.color))
-        if len(self.direction) != 3 or not np.any(self.direction):
-            raise ValueError(f"light direction must be a non-zero 3-vector, got {self.direction}")
-        if len(self.color) != 3:
-            raise ValueError(f"light color must be an RGB triple, got {self.color}")
-        for k in ("ambient", "diffuse", "specular"):
-            if not getattr(self, k) >= 0:
-                raise ValueError(f"light {k} must be >= 0, got {getattr(self, k)}")
-
-    def pybullet_kwargs(self) -> dict:
-        """Every light argument of ``getCameraImage``."""
-        return dict(
-            lightDirection=list(self.direction),
-            lightColor=list(self.color),
-            lightDistance=float(self.distance),
-            lightAmbientCoeff=float(self.ambient),
-            lightDiffuseCoeff=float(self.diffuse),
-            lightSpecularCoeff=float(self.specular),
-            shadow=int(bool(self.shadow)),
-        )
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["direction"], d["color"] = list(self.direction), list(self.color)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "LightSettings":
-        return cls(**d)
-
-
-@dataclass(frozen=True)
-class RenderSettings:
-    """Renderer configuration (record :meth:`to_dict` with every run).
-
-    Attributes:
-        renderer: 'tiny' (PyBullet ER_TINY_RENDERER, CPU, deterministic; the default) or 'gl' (the
-            same world drawn with OpenGL through moderngl on EGL, :mod:`twin.world.gl_renderer`;
-            needs ``pip install 'twin[gl]'`` and an EGL driver; shadows unsupported).
-        light: the default :class:`LightSettings` (used when ``render(light=None)``); a mapping
-            of its fields is accepted.
-        near_m, far_m: clipping planes of every tile (near >= 5 mm; the camera body must stay
-            behind the lens planes or nearer than near_m).
-        render_fov_deg: full angle around the optical axis out to which the cube tiles are rendered
-            (>= the lens fov, so that blur and gradients near the image circle see content). The
-            default 202 deg renders 5.5 deg (~6 px at W = 200, ~9 px at W = 300) past the 191 deg
-            circle: the 3 px mask border, a 7-tap derivative and a 5x5 pre-blur need ~5 px.
-        face_scale: cube-face resolution relative to the fisheye centre, face px across 90 deg
-            F = round(face_scale * 2 * max(au, av) / (1 + xi)). Default 0.9: a cube face already
-            samples its edges up to 2x denser than its centre, and the image error against a 2x
-            supersampled render (face_scale 2) is set by TinyRenderer's un-antialiased texture
-            lookups, not by F -- measured in the lab with the arm at W = 200 (rms over the 191 deg
-            masks, after the 1 px pre-blur): 2.43 DN at 1.0, 2.16 at 0.9, 2.33 at 0.85, 2.51 at
-            0.8, 2.80 at 0.7 (image gradient rms 6.6 DN/px), for 49.6 / 41.8 / 38.3 / 35.0 / 28.8
-            ms per pair. 0.9 is the most faithful of these and 16 % cheaper than 1.0; 0.85 and
-            below fail the 1 px corner-geometry test (tests/test_renderer.py: 1.01-1.14 px).
-        history_guard: start every lens render at an even count of camera calls in the client,
-            so that an image depends only on the state and not on the calls made before it
-            (module doc). Off only to measure the effect.
-    """
-
-    renderer: str = "tiny"
-    light: LightSettings = LightSettings()
-    near_m: float = 0.02
-    far_m: float = 60.0
-    render_fov_deg: float = 202.0
-    face_scale: float = 0.9
-    history_guard: bool = True
-
-    def __post_init__(self):
-        if isinstance(self.light, dict):
-            object.__setattr__(self, "light", LightSettings(**self.light))
-        if not isinstance(self.light, LightSettings):
-            raise ValueError(f"light must be LightSettings or a mapping of its fields, got {self.light!r}")
-        if self.renderer not in ("tiny", "gl"):
-            raise ValueError(f"renderer must be 'tiny' (ER_TINY_RENDERER) or 'gl' (OpenGL), got {self.renderer!r}")
-        if self.renderer == "gl" and self.light.shadow:
-            raise ValueError("renderer 'gl' draws no shadows: light.shadow must be false")
-        if not 0.005 <= self.near_m < self.far_m:
-            raise ValueError(f"need 0.005 <= near_m < far_m, got near {self.near_m}, far {self.far_m}")
-        if not 0.0 < self.render_fov_deg < 360.0:
-            raise ValueError(f"render_fov_deg must be in (0, 360), got {self.render_fov_deg}")
-        if not 0.1 <= self.face_scale <= 8.0:
-            raise ValueError(f"face_scale must be in [0.1, 8], got {self.face_scale}")
-        if not isinstance(self.history_guard, bool):
-            raise ValueError(f"history_guard must be true or false, got {self.history_guard!r}")
-
-    def with_light(self, light: LightSettings) -> "RenderSettings":
-        """A copy whose default light is ``light``."""
-        from dataclasses import replace
-
-        return replace(self, light=light)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["light"] = self.light.to_dict()
-        d["pybullet_renderer"] = "ER_TINY_RENDERER" if self.renderer == "tiny" else None
-        d["grey_weights"] = GREY_WEIGHTS.tolist()
-        d["pybullet_version"] = p.getAPIVersion()
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RenderSettings":
-        keys = {f for f in cls.__dataclass_fields__}
-        return cls(**{k: v for k, v in d.items() if k in keys})
-
-
-@dataclass
-class LensImage:
-    """One rendered fisheye acquisition.
-
-    Attributes:
-        image: (H, W) float32 grey levels 0-255 (0 where there is no content).
-        mask: (H, W) bool, the camera's validity mask (191 deg circle minus border) where the maps
-            have content.
-        range_m: (H, W) float32 distance from the lens centre to the surface along each pixel's ray
-            (m), NaN where no surface was hit; None unless requested.
-    """
-
-    image: np.ndarray
-    mask: np.ndarray
-    range_m: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -415,6 +260,8 @@ class DHRenderer:
         self.client_id = int(client_id)
         self.cameras = list(cameras)
         self.settings = settings if settings is not None else RenderSettings()
+        if self.settings.light is None:
+            self.settings = self.settings.with_light(LightSettings())
         for cam in self.cameras:
             if self.settings.render_fov_deg < cam.fov_deg:
                 raise ValueError(f"render_fov_deg {self.settings.render_fov_deg} < lens fov {cam.fov_deg}")
@@ -516,7 +363,7 @@ class DHRenderer:
         if self._gl is not None:
             gl = {k: self._gl.renderer_info.get(k) for k in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR")}
         return {
-            "settings": self.settings.to_dict(),
+            "settings": settings_record(self.settings),
             "opengl": gl,
             "lenses": [
                 {"width": cam.width, "height": cam.height, "face_px": pl.face_px, "tiles": len(pl.tiles),
@@ -526,334 +373,8 @@ class DHRenderer:
         }
 
 
-# --------------------------------------------------------------------------------------------
-# Two-process renderer (one worker per lens)
-# --------------------------------------------------------------------------------------------
 
 
-def _worker_main(conn, spec: dict) -> None:  # pragma: no cover - runs in a child process
-    try:
-        cv2.setNumThreads(1)
-        os.environ.setdefault("LP_NUM_THREADS", "1")  # renderer 'gl' on llvmpipe: one thread per worker
-        from twin.world.scenes import build_scene
-
-        cid = connect_direct()
-        name, seed, overrides = spec["scene"]
-        scene = build_scene(cid, name, seed=seed, **(overrides or {}))
-        robot = None
-        if spec["robot"]:
-            from twin.world.robot import A0509
-
-            T_wb = spec["T_world_base"]
-            robot = A0509.load(cid, T_world_base=np.eye(4) if T_wb is None else np.asarray(T_wb))
-        renderer = DHRenderer(cid, [spec["camera"]], spec["settings"])
-        conn.send(("ready", renderer.masks[0], renderer.describe()))
-        while True:
-            msg = conn.recv()
-            if msg[0] == "close":
-                break
-            if msg[0] == "stats":
-                conn.send(("stats", dict(renderer.stats)))
-                continue
-            _, q, t_s, light, T, with_range = msg
-            if robot is not None and q is not None:
-                robot.set_joint_positions(np.asarray(q, dtype=float))
-            if t_s is not None:
-                scene.set_time(t_s)
-            li = renderer.render([T], light, with_range)[0]
-            conn.send(("image", li.image, li.range_m))
-        disconnect(cid)
-    except Exception:
-        try:
-            conn.send(("error", traceback.format_exc()))
-        except Exception:
-            pass
-    finally:
-        conn.close()
-
-
-class ParallelDHRenderer:
-    """One spawn-started worker process per lens, each with its own DIRECT client rebuilt from the
-    replicable description of the world: the scene (name, seed, overrides) and the robot.
-
-    Per call the main process sends the replicable state -- robot joint positions (or None),
-    scene time, light and lens pose -- and the workers render in parallel. The images are
-    bit-identical to :class:`DHRenderer` rendering the same state (same code per lens) when the
-    main world was built the way the workers build theirs: ``build_scene`` then ``A0509.load``
-    at the scene's ``T_world_base`` (TinyRenderer draws in creation order, which can decide
-    exact depth ties).
-
-    Args:
-        cameras: UnifiedCamera per lens.
-        settings: :class:`RenderSettings`.
-        scene: a :class:`twin.world.scenes.Scene` (its name, seed, overrides and current time are
-            used) or a scene name.
-        seed, overrides: when ``scene`` is a name.
-        robot: an A0509 object (its joint positions are read on every call unless passed), True to
-            load one at ``T_world_base`` (default: the scene's), or False/None for no robot.
-        T_world_base: robot base pose in the worker worlds.
-        start_timeout_s: how long to wait for the workers to build their worlds.
-
-    Use as a context manager or call :meth:`close`.
-    """
-
-    def __init__(self, cameras, settings: RenderSettings | None = None, *, scene, seed: int = 0,
-                 overrides: dict | None = None, robot=None, T_world_base=None, start_timeout_s: float = 120.0):
-        import multiprocessing as mp
-
-        self.cameras = list(cameras)
-        self.settings = settings if settings is not None else RenderSettings()
-        if isinstance(scene, str):
-            self._scene_obj = None
-            spec_scene = (scene, int(seed), dict(overrides or {}))
-        else:
-            self._scene_obj = scene
-            spec_scene = scene.spec
-        self._robot_obj = robot if (robot is not None and robot is not False and robot is not True) else None
-        with_robot = bool(robot)
-        if with_robot and T_world_base is None:
-            # Prefer the scene's exact base pose (what the main world was loaded with) over the
-            # pose read back from PyBullet, which went through a quaternion.
-            T_scene = None if self._scene_obj is None else self._scene_obj.T_world_base
-            T_robot = None
-            if self._robot_obj is not None and hasattr(self._robot_obj, "base_pose"):
-                T_robot = np.asarray(self._robot_obj.base_pose(), dtype=float)
-            if T_scene is not None and (T_robot is None or np.allclose(T_scene, T_robot, atol=1e-6)):
-                T_world_base = T_scene
-            else:
-                T_world_base = T_robot
-            if T_world_base is None:
-                from twin.world.scenes import scene_params, base_pose_from_params
-
-                T_world_base = base_pose_from_params(scene_params(spec_scene[0], **spec_scene[2]))
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-        ctx = mp.get_context("spawn")
-        self._procs, self._conns = [], []
-        self.masks = []
-        self.worker_describe = []  # each worker's DHRenderer.describe()
-        self._closed = False
-        try:
-            for cam in self.cameras:
-                parent, child = ctx.Pipe()
-                spec = {"scene": spec_scene, "robot": with_robot,
-                        "T_world_base": None if T_world_base is None else np.asarray(T_world_base).tolist(),
-                        "camera": cam, "settings": self.settings}
-                proc = ctx.Process(target=_worker_main, args=(child, spec), daemon=True)
-                proc.start()
-                child.close()
-                self._procs.append(proc)
-                self._conns.append(parent)
-            for conn in self._conns:
-                if not conn.poll(start_timeout_s):
-                    raise RuntimeError("render worker did not start in time")
-                try:
-                    msg = conn.recv()
-                except EOFError:
-                    raise RuntimeError("a render worker died while building its world") from None
-                if msg[0] == "error":
-                    raise RuntimeError(f"render worker failed:\n{msg[1]}")
-                self.masks.append(msg[1])
-                self.worker_describe.append(msg[2])
-        except BaseException:
-            self.close()
-            raise
-
-    def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False, *,
-               joint_positions=None, time_s: float | None = None) -> list:
-        """Like :meth:`DHRenderer.render`; the world state is ``joint_positions`` (default: the robot
-        object's current ones) and ``time_s`` (default: the scene object's current time)."""
-        if self._closed:
-            raise RuntimeError("ParallelDHRenderer is closed")
-        if len(T_world_lenses) != len(self.cameras):
-            raise ValueError(f"expected {len(self.cameras)} lens poses, got {len(T_world_lenses)}")
-        if joint_positions is None and self._robot_obj is not None:
-            joint_positions = self._robot_obj.joint_positions()
-        if time_s is None and self._scene_obj is not None:
-            time_s = self._scene_obj.time_s
-        q = None if joint_positions is None else np.asarray(joint_positions, dtype=float)
-        light = self.settings.light if light is None else light
-        for conn, T in zip(self._conns, T_world_lenses):
-            conn.send(("render", q, time_s, light, np.asarray(T, dtype=float), bool(with_range)))
-        out = []
-        for conn, mask in zip(self._conns, self.masks):
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                self.close()
-                raise RuntimeError("a render worker died") from None
-            if msg[0] == "error":
-                self.close()
-                raise RuntimeError(f"render worker failed:\n{msg[1]}")
-            out.append(LensImage(msg[1], mask, msg[2]))
-        return out
-
-    def worker_stats(self) -> list:
-        """Each worker's :attr:`DHRenderer.stats`."""
-        out = []
-        for conn in self._conns:
-            conn.send(("stats",))
-            out.append(conn.recv()[1])
-        return out
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        for conn in self._conns:
-            try:
-                conn.send(("close",))
-            except Exception:
-                pass
-        for proc in self._procs:
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join(timeout=5)
-        for conn in self._conns:
-            conn.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
-
-# --------------------------------------------------------------------------------------------
-# Benchmark
-# --------------------------------------------------------------------------------------------
-
-
-def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: int = 0, calib=None,
-                 settings: RenderSettings | None = None, parallel: bool = True, robot: bool = True,
-                 repeats: int = 3, overrides: dict | None = None) -> dict:
-    """Pair rates of the dual-fisheye renderer (not a timed test; ``twin bench`` writes it out).
-
-    For each width: ``repeats`` rounds of ``n`` DH pairs rendered in one process (DHRenderer) and
-    with two render workers (ParallelDHRenderer), at lens poses around the arm's ready
-    configuration (or a free rig in the scene's free box without the arm), and the share of the
-    single-process render time spent outside ``getCameraImage``. The machine is shared: the best
-    round approximates the unloaded rate, the median shows the spread; load averages are recorded.
-
-    Args:
-        widths: image widths per lens (px).
-        n: pairs per round.
-        scene, seed: the scene.
-        calib: rig calibration (default calibration if None).
-        settings: RenderSettings (defaults if None).
-        parallel: also measure ParallelDHRenderer.
-        robot: load the A0509 (when the scene has a mount and the model is available).
-        repeats: rounds per measurement.
-        overrides: scene parameter overrides (e.g. ``{'objects': []}`` for a bare room).
-
-    Returns:
-        ``{'scene', 'seed', 'n', 'repeats', 'robot', 'cpu_count', 'loadavg_start', 'loadavg_end',
-        'settings', 'results': [{'width', 'pairs_per_s_1proc', 'pairs_per_s_1proc_median',
-        'ms_per_pair_1proc', 'share_outside_getcam', 'pairs_per_s_2workers',
-        'pairs_per_s_2workers_median', 'ms_per_pair_2workers', 'tiles_per_lens', 'face_px',
-        'face_equivalents', 'rendered_px_per_lens'}]}``
-    """
-    from twin.calib import load_rig
-    from twin.world.scenes import build_scene
-
-    settings = settings if settings is not None else RenderSettings()
-    load_start = os.getloadavg()
-    cid = connect_direct()
-    try:
-        sc = build_scene(cid, scene, seed=seed, **(overrides or {}))
-        arm = None
-        if robot and sc.T_world_base is not None:
-            try:
-                from twin.world.robot import A0509
-
-                arm = A0509.load(cid, T_world_base=sc.T_world_base)
-            except (ImportError, FileNotFoundError):
-                arm = None
-        results = []
-        for width in widths:
-            rig = load_rig(calib, width=int(width))
-            poses = _bench_poses(sc, arm, rig, n)
-            r = DHRenderer(cid, rig.cameras, settings)
-            for _, T in poses[:2]:
-                r.render(T)
-            rates, shares = [], []
-            for _ in range(max(1, repeats)):
-                r.reset_stats()
-                t0 = time.perf_counter()
-                for q, T in poses:
-                    if arm is not None:
-                        arm.set_joint_positions(q)
-                    r.render(T)
-                dt = time.perf_counter() - t0
-                rates.append(n / dt)
-                shares.append(1.0 - r.stats["t_getcam_s"] / r.stats["t_total_s"])
-            best = int(np.argmax(rates))
-            res = {
-                "width": int(width),
-                "pairs_per_s_1proc": rates[best],
-                "pairs_per_s_1proc_median": float(np.median(rates)),
-                "ms_per_pair_1proc": 1e3 / rates[best],
-                "share_outside_getcam": shares[best],
-                "tiles_per_lens": [len(pl.tiles) for pl in r.plans],
-                "face_px": [pl.face_px for pl in r.plans],
-                "face_equivalents": [round(pl.pixels / pl.face_px**2, 3) for pl in r.plans],
-                "rendered_px_per_lens": [pl.pixels for pl in r.plans],
-            }
-            if parallel:
-                with ParallelDHRenderer(rig.cameras, settings, scene=sc, robot=arm) as pr:
-                    for q, T in poses[:2]:
-                        pr.render(T, joint_positions=q)
-                    prates = []
-                    for _ in range(max(1, repeats)):
-                        t0 = time.perf_counter()
-                        for q, T in poses:
-                            pr.render(T, joint_positions=q)
-                        prates.append(n / (time.perf_counter() - t0))
-                res["pairs_per_s_2workers"] = max(prates)
-                res["pairs_per_s_2workers_median"] = float(np.median(prates))
-                res["ms_per_pair_2workers"] = 1e3 / max(prates)
-            results.append(res)
-            r.close()
-            if arm is not None:
-                arm.set_joint_positions(poses[0][0])
-        return {"scene": scene, "seed": seed, "overrides": overrides or {}, "n": n, "repeats": repeats,
-                "robot": arm is not None,
-                "cpu_count": os.cpu_count(), "loadavg_start": list(load_start), "loadavg_end": list(os.getloadavg()),
-                "settings": settings.to_dict(), "results": results}
-    finally:
-        disconnect(cid)
-
-
-def lens_pose_list(robot) -> list:
-    """[T_world_c1, T_world_c2] from ``robot.lens_poses()`` (a dict keyed c1, c2 or a list)."""
-    lp = robot.lens_poses()
-    if isinstance(lp, dict):
-        return [np.asarray(lp["c1"], float), np.asarray(lp["c2"], float)]
-    return [np.asarray(T, float) for T in lp]
-
-
-def _bench_poses(sc, robot, rig, n):
-    """n (q, [T_world_c1, T_world_c2]) states: small deterministic motions around a nominal pose."""
-    from twin.geometry import pose_from_tu
-
-    rng = np.random.default_rng(1234)
-    out = []
-    if robot is not None:
-        q0 = np.asarray(robot.named_configuration("ready"), dtype=float)
-        for _ in range(n):
-            q = q0 + rng.uniform(-0.05, 0.05, q0.shape)
-            robot.set_joint_positions(q)
-            out.append((q, lens_pose_list(robot)))
-        robot.set_joint_positions(q0)
-    else:
-        c = 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1]))
-        for _ in range(n):
-            T_wf = pose_from_tu(c + rng.uniform(-0.05, 0.05, 3), rng.uniform(-5, 5, 3))
-            out.append((None, [T_wf @ T for T in rig.T_flange_camera]))
-    return out
+def settings_record(settings: RenderSettings) -> dict:
+    """The settings as run summaries record them, with PyBullet's API version."""
+    return dict(settings.to_dict(), pybullet_version=p.getAPIVersion())

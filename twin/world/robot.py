@@ -5,7 +5,7 @@ Nothing above this layer calls PyBullet joint or link functions: it asks ``arm.j
 
 Frames (robots/a0509/README.md):
     * ``base_link``: the robot base, z up, J1 axis; ``T_world_base`` is given at load.
-    * ``link_6``: the flange frame (origin on the flange face, +z out of the tool; facts/a0509.md sec. 3).
+    * ``link_6``: the flange frame (origin on the flange face, +z out of the tool; robots/a0509/README.md).
       The rig frame of the paper (F_Theta) is this frame.
     * ``lens_c1``, ``lens_c2``: the lens frames, ``T_flange_lens`` of calib/insta360_one_x2.yaml.
 
@@ -281,6 +281,11 @@ class A0509:
     def lens_poses(self) -> dict[str, np.ndarray]:
         """T_world_lens for lenses ``c1`` and ``c2`` at the current state."""
         return {k: self.link_pose(ln) for k, ln in LENS_LINKS.items()}
+
+    def lens_pose_list(self) -> list[np.ndarray]:
+        """[T_world_c1, T_world_c2]."""
+        lp = self.lens_poses()
+        return [lp["c1"], lp["c2"]]
 
     def _compute_T_flange_lens(self) -> dict[str, np.ndarray]:
         T_flange_world = invert(self.flange_pose())

@@ -32,19 +32,17 @@ import json
 import math
 import zlib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pybullet as p
-import yaml
 from scipy.spatial.transform import Rotation
 
-from twin.world.renderer import LightSettings
+from twin.world.catalog import (SCENE_FORMAT, SCENE_NAMES, SceneError, yaw_pose,  # noqa: F401 - the scene files
+                                base_pose_from_params, scene_params, scenes_dir)
+from twin.world.meshes import ALL_FACES, MeshVisual, box_mesh, register_mesh, register_texture
+from twin.world.settings import LightSettings
 from twin.world.textures import TEXTURE_VERSION, texture_file
-from twin.world.visuals import MeshVisual, register_mesh, register_texture
 
-SCENE_FORMAT = "twin-scene/1"
-SCENE_NAMES = ("lab", "lab_people", "hall", "house")
 #: Texture variants per kind in a scene (bounds the number of distinct textures to generate; each
 #: body also gets its own random UV offset, so bodies sharing a variant still look different).
 TEXTURE_VARIANTS = 3
@@ -54,120 +52,10 @@ TEXTURE_VARIANTS_BY_KIND = {"poster": 6}
 DEFAULT_OFF_FACTORS = {"ambient": 0.5, "diffuse": 0.3, "specular": 0.0}
 
 
-class SceneError(ValueError):
-    """A scene file is malformed; the message names the file and the field."""
-
-
-def scenes_dir() -> Path:
-    """The package's scene parameter files."""
-    return Path(__file__).resolve().parent.parent / "data" / "scenes"
-
-
-# --------------------------------------------------------------------------------------------
-# Parameters
-# --------------------------------------------------------------------------------------------
-
-
-def _deep_merge(a: dict, b: dict) -> dict:
-    out = copy.deepcopy(a)
-    for k, v in b.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
-def scene_params(name: str, **overrides) -> dict:
-    """The merged parameters of scene ``name``: its YAML (over its ``base`` scene's, if any), then
-    ``overrides`` deep-merged on top (dicts merge, other values replace)."""
-    path = scenes_dir() / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(q.stem for q in scenes_dir().glob("*.yaml"))
-        raise SceneError(f"unknown scene {name!r} (no {path}); known: {', '.join(known)}")
-    doc = yaml.safe_load(path.read_text())
-    if not isinstance(doc, dict) or doc.get("format") != SCENE_FORMAT:
-        raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}")
-    base = doc.pop("base", None)
-    if base:
-        doc = _deep_merge(scene_params(base), doc)
-    doc["name"] = name
-    return _deep_merge(doc, overrides) if overrides else doc
-
-
-def _yaw_pose(position, yaw_deg: float = 0.0) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("z", float(yaw_deg), degrees=True).as_matrix()
-    T[:3, 3] = np.asarray(position, dtype=float)
-    return T
-
-
-def base_pose_from_params(params: dict) -> np.ndarray | None:
-    """T_world_base of the robot mount described by ``params['robot_mount']`` (None if absent)."""
-    m = params.get("robot_mount")
-    if not m:
-        return None
-    sx, sy, sz = m["size_m"]
-    x, y = m["position_m"][:2]
-    T_mount = _yaw_pose([x, y, params.get("floor_z", 0.0)], m.get("yaw_deg", 0.0))
-    dx, dy = m.get("base_offset_m", [0.0, 0.0])
-    return T_mount @ _yaw_pose([dx, dy, sz], m.get("base_yaw_deg", 0.0))
-
 
 # --------------------------------------------------------------------------------------------
 # Meshes with explicit UVs
 # --------------------------------------------------------------------------------------------
-
-# (name, normal axis, sign, u axis, v axis) for the six faces of a box.
-_BOX_FACES = (("+x", 0, 1, 1, 2), ("-x", 0, -1, 1, 2), ("+y", 1, 1, 0, 2), ("-y", 1, -1, 0, 2),
-              ("+z", 2, 1, 0, 1), ("-z", 2, -1, 0, 1))
-ALL_FACES = tuple(f[0] for f in _BOX_FACES)
-
-
-def box_mesh(half_extents, center=(0.0, 0.0, 0.0), tile_m: float = 1.0, uv_offset=(0.0, 0.0),
-             max_cell_m: float = 2.0, faces=ALL_FACES):
-    """An axis-aligned box as a triangle mesh with outward normals and UVs in metres / tile_m.
-
-    Each face is subdivided into cells of at most ``max_cell_m``. UVs are >= 0 (TinyRenderer wraps
-    with ``modf``, which misbehaves below 0) and continue across a face's cells. ``faces`` selects
-    the faces to emit ('+x', '-x', '+y', '-y', '+z', '-z'): faces that can never be seen (the
-    outside of the room shell) cost TinyRenderer vertex work on every render call.
-
-    Returns:
-        (vertices (N, 3), indices (M,), uvs (N, 2), normals (N, 3)) numpy arrays.
-    """
-    h = np.asarray(half_extents, dtype=float)
-    c = np.asarray(center, dtype=float)
-    verts, uvs, norms, idx = [], [], [], []
-    for fname, axis, sign, ua, va in _BOX_FACES:
-        if fname not in faces:
-            continue
-        nu = max(1, int(math.ceil(2 * h[ua] / max_cell_m)))
-        nv = max(1, int(math.ceil(2 * h[va] / max_cell_m)))
-        su = np.linspace(-h[ua], h[ua], nu + 1)
-        sv = np.linspace(-h[va], h[va], nv + 1)
-        U, V = np.meshgrid(su, sv, indexing="ij")
-        P = np.zeros(U.shape + (3,))
-        P[..., axis] = sign * h[axis]
-        P[..., ua] = U
-        P[..., va] = V
-        base = sum(len(v) for v in verts)
-        verts.append((P + c).reshape(-1, 3))
-        uvs.append(np.stack([(U + h[ua] + uv_offset[0]) / tile_m, (V + h[va] + uv_offset[1]) / tile_m], -1).reshape(-1, 2))
-        n = np.zeros(3)
-        n[axis] = sign
-        norms.append(np.tile(n, (U.size, 1)))
-        # e_u x e_v points along +axis for (x: y,z), (z: x,y) and along -axis for (y: x,z).
-        flip = (sign > 0) != (axis != 1)
-        for i in range(nu):
-            for j in range(nv):
-                a, b = base + i * (nv + 1) + j, base + (i + 1) * (nv + 1) + j
-                quad = (a, b, b + 1, a, b + 1, a + 1)
-                if flip:
-                    quad = (a, b + 1, b, a, a + 1, b + 1)
-                idx.extend(quad)
-    return np.concatenate(verts), np.asarray(idx, dtype=int), np.concatenate(uvs), np.concatenate(norms)
-
 
 def add_textured_body(client_id: int, parts, texture_id: int | None, T_world_body, tile_m: float = 1.0,
                       uv_offset=(0.0, 0.0), max_cell_m: float = 2.0, rgba=(1.0, 1.0, 1.0, 1.0),
@@ -594,7 +482,7 @@ class _Builder:
     def obj(self, o: dict, floor_z: float):
         pos = list(o["position_m"])
         z = float(pos[2]) if len(pos) > 2 else floor_z
-        T = _yaw_pose([pos[0], pos[1], z], o.get("yaw_deg", 0.0))
+        T = yaw_pose([pos[0], pos[1], z], o.get("yaw_deg", 0.0))
         tex_over = o.get("texture") or {}
         tex_by_group = o.get("textures") or {}
         bodies = []
@@ -649,7 +537,7 @@ def build_scene(client_id: int, name: str, seed: int = 0, **overrides) -> Scene:
             mount.setdefault("texture", {"kind": "metal", "tile_m": 1.0})
         bld.obj(mount, floor_z)
         table_top_z = floor_z + sz
-        T_m = _yaw_pose([m["position_m"][0], m["position_m"][1], 0.0], m.get("yaw_deg", 0.0))
+        T_m = yaw_pose([m["position_m"][0], m["position_m"][1], 0.0], m.get("yaw_deg", 0.0))
         corners = np.array([[ix * sx / 2, iy * sy / 2, 0, 1] for ix in (-1, 1) for iy in (-1, 1)]) @ T_m.T
         table_xy = ((float(corners[:, 0].min()), float(corners[:, 1].min())),
                     (float(corners[:, 0].max()), float(corners[:, 1].max())))

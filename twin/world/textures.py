@@ -1,7 +1,7 @@
 """Procedural, deterministic, tileable textures with natural-image-like statistics.
 
 Why: photometric visual servoing converged in the feasibility study only on low-frequency-dominated,
-multi-scale content (``facts/feasibility.md``), and TinyRenderer samples textures nearest-neighbour
+multi-scale content (docs/scenes.md), and TinyRenderer samples textures nearest-neighbour
 without mip-mapping, so every texture here is
 
 * **low-frequency dominated**: a Gaussian random field synthesised in the Fourier domain with

@@ -1,7 +1,7 @@
 """Figures of a run analysis (``twin analyze``): PNG plots drawn headless with matplotlib's Agg backend.
 
-Each function takes plain arrays (no file reading, no run-directory knowledge: twin.apps.analyze
-loads the run and calls these), writes one PNG and returns its path. Conventions:
+Each ``plot_*`` function takes plain arrays, writes one PNG and returns its path; the functions at
+the end turn a :class:`twin.rundir.RunDir` into those arrays. Conventions:
 
     * x axes are the servo iteration of the trace row; safety signals and joint positions are those
       at the end of that iteration's plant step (twin.servo.StepRecord), so a violation detected
@@ -23,6 +23,9 @@ matplotlib.use("Agg")  # headless: before pyplot is imported
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from twin.fmt import margin_mm, num  # noqa: E402
+from twin.rundir import RunDir  # noqa: E402
 
 METHOD_COLORS = {"dhpvs": "tab:blue", "hpvs-c1": "tab:orange", "hpvs-c2": "tab:green"}
 METHOD_LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS c1", "hpvs-c2": "HPVS c2"}
@@ -297,3 +300,104 @@ def plot_acquisitions(path, rows, title: str = "", note: str = "") -> Path:
     fig.suptitle(title, fontsize=11)
     fig.subplots_adjust(left=0.01, right=0.99, top=1 - 0.7 / fig.get_figheight(), bottom=0.02, hspace=0.15, wspace=0.03)
     return _save(fig, path)
+
+
+# ---------------------------------------------------------------------- inputs from a run
+def draw(notes: list, fn, *args, **kw):
+    """Draw one figure; a failure is reported in the notes, never raised."""
+    try:
+        return fn(*args, **kw)
+    except Exception as exc:  # noqa: BLE001 - the report goes on without this figure
+        notes.append(f"a figure could not be drawn ({fn.__name__}: {type(exc).__name__}: {exc})")
+        return None
+
+
+def trajectory_inputs(run: RunDir, ref: RunDir | None):
+    start = run.pose("T_world_start")
+    goal = run.pose("T_world_desired")
+    P = run.positions()
+    paths = [{"label": f"{run.method} ({run.outcome})", "points": P, "color": method_color(run.method), "lw": 1.8}]
+    if ref is not None:
+        paths.insert(0, {"label": f"{ref.method} ({ref.outcome}), same start", "points": ref.positions(),
+                         "color": method_color(ref.method) if run.method != ref.method else "0.5", "lw": 1.2,
+                         "ls": "-"})
+    markers = []
+    v = run.violation
+    if v is not None:
+        try:
+            pv = np.asarray(v["T_world_flange"], float)[:3, 3]
+            markers.append({"label": f"violation ({v.get('kind')})", "point": pv, "color": "r", "marker": "X"})
+        except (KeyError, TypeError, ValueError, IndexError):
+            pass
+    return paths, (None if start is None else start[:3, 3]), (None if goal is None else goal[:3, 3]), markers
+
+
+
+def safety_panels(run: RunDir, limits: dict):
+    m = run.margin
+    mm = lambda a: None if a is None else 1e3 * np.asarray(a, float)  # noqa: E731
+    qd = margin_mm(limits.get("query_distance_m"))
+
+    def series(label, a, color):
+        return [] if a is None else [{"label": label, "values": a, "color": color}]
+
+    def line(label, key, scale=1.0):
+        x = limits.get(key)
+        return [{"label": label, "value": scale * float(x)}] if isinstance(x, (int, float)) else []
+
+    jm = m("joint_margin_rad")
+    panels = [
+        {"title": "closest joint to its URDF limit", "ylabel": "deg",
+         "series": series("distance to the nearest joint limit", None if jm is None else np.degrees(jm), "tab:blue"),
+         "limits": line(f"margin {num(limits.get('joint_margin_deg'), 'g')}°", "joint_margin_deg"),
+         "empty": "no joints (free-flying plant)" if "q" not in run.trace else "not recorded"},
+        {"title": "minimum self-collision distance (capsule model)", "ylabel": "mm",
+         "series": series("closest checked link pair", mm(m("self_distance_m")), "tab:blue"),
+         "limits": line("margin", "self_collision_margin_m", 1e3),
+         "empty": f"no checked pair within the {qd} query distance" if m("self_distance_m") is not None
+         else "not recorded"},
+        {"title": "manipulability (Yoshikawa, world-frame flange Jacobian)", "ylabel": "m³",
+         "series": series("manipulability", m("manipulability"), "tab:blue"),
+         "limits": line("minimum", "manipulability_min"),
+         "empty": "not recorded (free-flying plant)"},
+        {"title": "distance to the workspace bounds", "ylabel": "mm",
+         "series": series("rig origin to the nearest cell-box face", mm(m("cell_box_margin_m")), "tab:blue")
+         + series("lowest rig point above the floor", mm(m("height_above_floor_m")), "tab:green")
+         + series("lowest rig point above the table top", mm(m("height_above_table_m")), "tab:brown"),
+         "limits": line("minimum height", "min_height_floor_m", 1e3),
+         "empty": "no workspace bound in this run"},
+        {"title": "minimum distance to an obstacle", "ylabel": "mm",
+         "series": series("closest link to an obstacle", mm(m("env_distance_m")), "tab:blue"),
+         "limits": line("margin", "env_collision_margin_m", 1e3),
+         "empty": f"no obstacle within the {qd} query distance (or none)"},
+    ]
+    shown = [p for p in panels if any(np.isfinite(np.asarray(s["values"], float)).any() for s in p["series"])]
+    return panels, shown
+
+
+def acquisition_rows(run: RunDir):
+    des, ini, fin = run.images.get("desired"), run.images.get("initial"), run.images.get("final")
+    v = run.violation
+    last = (run.n - 1) if run.n else None
+    if v is not None:
+        fin_label = (f"last acquisition (iteration {v.get('iteration', last)}: the frame whose step hit the limit)")
+    else:
+        fin_label = "final acquisition" + (f" (iteration {int(run.iterations()[-1])})" if run.n else "")
+
+    def diff(a, b):
+        if a is None or b is None or a.shape != b.shape:
+            return None
+        return difference_image(a, b)
+
+    rows = [[("desired I*", des)],
+            [("initial I (iteration 0)", ini), ("initial − desired: 128 + (I − I*)/2", diff(ini, des))],
+            [(fin_label, fin), ("final − desired: 128 + (I − I*)/2", diff(fin, des))]]
+    stats = {}
+    for key, img in (("initial", ini), ("final", fin)):
+        if img is not None and des is not None and img.shape == des.shape:
+            w = img.shape[1] // 2
+            a, b = img.astype(float), des.astype(float)
+            stats[key] = (float(np.mean(np.abs(a[:, :w] - b[:, :w]))), float(np.mean(np.abs(a[:, w:] - b[:, w:]))))
+    return rows, stats
+
+

@@ -1,4 +1,5 @@
-"""What the world's visual shapes are made of, for renderers other than PyBullet's own.
+"""Meshes of the world's visual shapes: the textured boxes the scenes are made of, Wavefront OBJ
+files (the arm), and the registry through which renderers other than PyBullet's own find them.
 
 PyBullet cannot hand back the vertices of an in-memory ``GEOM_MESH`` visual nor the file behind a
 texture id, so the scene builder registers them here when it creates them (per client, forgotten
@@ -8,11 +9,63 @@ at :func:`twin.world.client.disconnect`). URDF visuals (the arm) are read back f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+# (name, normal axis, sign, u axis, v axis) for the six faces of a box.
+_BOX_FACES = (("+x", 0, 1, 1, 2), ("-x", 0, -1, 1, 2), ("+y", 1, 1, 0, 2), ("-y", 1, -1, 0, 2),
+              ("+z", 2, 1, 0, 1), ("-z", 2, -1, 0, 1))
+ALL_FACES = tuple(f[0] for f in _BOX_FACES)
+
+
+def box_mesh(half_extents, center=(0.0, 0.0, 0.0), tile_m: float = 1.0, uv_offset=(0.0, 0.0),
+             max_cell_m: float = 2.0, faces=ALL_FACES):
+    """An axis-aligned box as a triangle mesh with outward normals and UVs in metres / tile_m.
+
+    Each face is subdivided into cells of at most ``max_cell_m``. UVs are >= 0 (TinyRenderer wraps
+    with ``modf``, which misbehaves below 0) and continue across a face's cells. ``faces`` selects
+    the faces to emit ('+x', '-x', '+y', '-y', '+z', '-z'): faces that can never be seen (the
+    outside of the room shell) cost TinyRenderer vertex work on every render call.
+
+    Returns:
+        (vertices (N, 3), indices (M,), uvs (N, 2), normals (N, 3)) numpy arrays.
+    """
+    h = np.asarray(half_extents, dtype=float)
+    c = np.asarray(center, dtype=float)
+    verts, uvs, norms, idx = [], [], [], []
+    for fname, axis, sign, ua, va in _BOX_FACES:
+        if fname not in faces:
+            continue
+        nu = max(1, int(math.ceil(2 * h[ua] / max_cell_m)))
+        nv = max(1, int(math.ceil(2 * h[va] / max_cell_m)))
+        su = np.linspace(-h[ua], h[ua], nu + 1)
+        sv = np.linspace(-h[va], h[va], nv + 1)
+        U, V = np.meshgrid(su, sv, indexing="ij")
+        P = np.zeros(U.shape + (3,))
+        P[..., axis] = sign * h[axis]
+        P[..., ua] = U
+        P[..., va] = V
+        base = sum(len(v) for v in verts)
+        verts.append((P + c).reshape(-1, 3))
+        uvs.append(np.stack([(U + h[ua] + uv_offset[0]) / tile_m, (V + h[va] + uv_offset[1]) / tile_m], -1).reshape(-1, 2))
+        n = np.zeros(3)
+        n[axis] = sign
+        norms.append(np.tile(n, (U.size, 1)))
+        # e_u x e_v points along +axis for (x: y,z), (z: x,y) and along -axis for (y: x,z).
+        flip = (sign > 0) != (axis != 1)
+        for i in range(nu):
+            for j in range(nv):
+                a, b = base + i * (nv + 1) + j, base + (i + 1) * (nv + 1) + j
+                quad = (a, b, b + 1, a, b + 1, a + 1)
+                if flip:
+                    quad = (a, b + 1, b, a, a + 1, b + 1)
+                idx.extend(quad)
+    return np.concatenate(verts), np.asarray(idx, dtype=int), np.concatenate(uvs), np.concatenate(norms)
+
 
 
 @dataclass(frozen=True)

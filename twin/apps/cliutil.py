@@ -1,0 +1,43 @@
+"""What every command of the CLI shares: the one-line refusal and the flag types."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import click
+
+
+class Finite(click.ParamType):
+    """A finite float, optionally in [lo, hi] (click's FloatRange lets NaN through)."""
+
+    name = "number"
+
+    def __init__(self, lo: float | None = None, hi: float | None = None, lo_open: bool = False):
+        self.lo, self.hi, self.lo_open = lo, hi, lo_open
+
+    def convert(self, value, param, ctx):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"expected a number, got {value!r:.40}", param, ctx)
+        if not math.isfinite(x):
+            self.fail(f"expected a finite number, got {value!r:.40}", param, ctx)
+        if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
+            self.fail(f"expected a number {'>' if self.lo_open else '>='} {self.lo:g}, got {x:g}", param, ctx)
+        if self.hi is not None and x > self.hi:
+            self.fail(f"expected a number <= {self.hi:g}, got {x:g}", param, ctx)
+        return x
+
+
+def fail(msg: str):
+    """Bad input: one line on stderr, exit code 2, no traceback."""
+    click.echo(f"twin: error: {' '.join(str(msg).split())}", err=True)
+    sys.exit(2)
+
+
+def input_errors() -> tuple:
+    """The exceptions that mean bad input (one line, exit 2)."""
+    from twin.validate import InputError
+
+    return (InputError, FileNotFoundError)

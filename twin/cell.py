@@ -1,0 +1,318 @@
+"""The robot cell of one run: :class:`Cell`, made from a :class:`~twin.runfile.RunSpec` by
+:func:`open_cell` -- the world (a PyBullet cell opened by :func:`twin.world.assembly.open_world`,
+or the numpy box room of :mod:`twin.analytic`), the plant that moves the rig, the sensor model,
+the desired acquisition and the start.
+
+Conventions:
+    * The lens poses used for rendering come from the rig calibration (calib/*.yaml) composed with
+      the flange pose, the same transforms the interaction matrix uses (the URDF's lens frames are
+      tested equal to them).
+    * Arm runs: q* (``plant.desired_joints_deg`` or the 'ready' configuration) gives
+      T_world_desired; q0 is found by IK for T_world_start = T_world_desired @ exp(displacement)
+      within every limit.
+    * Free rig without ``plant.desired_pose``: the flange pose of 'ready' on the scene's robot mount,
+      or, without a mount, the centre of the scene's first free box with the lenses horizontal.
+    * Dynamic scenes: the desired acquisition is taken at scene time :data:`DESIRED_TIME_S` (before
+      the run starts at t = 0): the occluders are elsewhere, as people never stood still in the paper.
+    * Run-file light events become the scene's light schedule (iteration -> on/off).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from twin.calib import DHRig, load_rig
+from twin.geometry import make_pose, pose_from_tu
+from twin.realism import SensorModel
+from twin.records import LensImage
+from twin.runfile import RunSpec, StartError
+from twin.world.catalog import ANALYTIC
+
+DESIRED_TIME_S = -20.0
+#: Rig orientation of a free rig's default pose: flange z horizontal, the lenses looking sideways,
+#: as the arm's 'ready' configuration holds it.
+R_WORLD_RIG_DEFAULT = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+#: Free rig poses must keep this clearance (m) from every obstacle.
+FREE_CLEARANCE_M = 0.05
+
+
+@dataclass
+class Cell:
+    """Everything one run needs, ready to step (close it, or use it as a context manager).
+
+    Attributes:
+        spec: the run.
+        rig: the calibrated rig at the run's width.
+        world: what renders the lenses (:class:`twin.world.assembly.World` or the analytic world).
+        plant: moves the rig (:class:`twin.plants.ArmPlant` or :class:`twin.plants.FreeFlyingPlant`).
+        sensor: the sensor model applied to every acquisition.
+        desired_images: the desired acquisition (c1, c2) as the sensor delivered it.
+        desired_ranges: the desired range maps, when ``with_range``.
+        T_world_desired, T_world_start: desired and start rig poses.
+        q_desired, q_start: the arm's q* and q0 (rad), None for a free rig.
+        lenses: the lenses rendered during the run (the others come back blank).
+        with_range: acquisitions carry range maps.
+        describe: every setting of the world, for the run summary.
+        view: what a 3D view can show (the robot model), or None.
+    """
+
+    spec: RunSpec
+    rig: DHRig
+    world: Any
+    plant: Any
+    sensor: SensorModel
+    desired_images: list
+    T_world_desired: np.ndarray
+    T_world_start: np.ndarray
+    q_desired: list | None = None
+    q_start: list | None = None
+    desired_ranges: list | None = None
+    lenses: tuple = (0, 1)
+    with_range: bool = False
+    describe: dict = field(default_factory=dict)
+    view: dict | None = None
+    last_timings_ms: dict = field(default_factory=dict)
+
+    @property
+    def scene(self):
+        return getattr(self.world, "scene", None)
+
+    @property
+    def robot(self):
+        return getattr(self.world, "robot", None)
+
+    def render(self, T_world_rig, iteration: int = 0, lenses=None) -> list:
+        """The ideal images (no sensor) at a rig pose, in the world's current state."""
+        return self.world.render(T_world_rig, iteration, lenses, self.with_range)
+
+    def acquire(self, iteration: int = 0, time_s: float | None = None) -> list:
+        """One acquisition at the plant's current pose and scene time ``time_s`` (default: the
+        iteration's frame time), through the sensor model: [LensImage c1, LensImage c2]."""
+        time_s = iteration * self.spec.loop.frame_period_s if time_s is None else float(time_s)
+        t0 = time.perf_counter()
+        if self.scene is not None:
+            self.scene.set_time(time_s)
+        raw = self.world.render(self.plant.rig_pose(), iteration, self.lenses, self.with_range)
+        t1 = time.perf_counter()
+        out = self.sensor.apply(raw, time_s=time_s)
+        self.last_timings_ms = {"render": 1e3 * (t1 - t0), "sensor": 1e3 * (time.perf_counter() - t1)}
+        return out
+
+    def step(self, v_rig, dt: float | None = None, iteration: int = 0):
+        """Move the rig by the twist ``v_rig`` (rig frame) for one frame period (default the run's)."""
+        return self.plant.step(v_rig, self.spec.loop.frame_period_s if dt is None else dt, iteration)
+
+    def close(self) -> None:
+        self.world.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class AnalyticWorld:
+    """The numpy box room of :mod:`twin.analytic` behind the world's ``render`` interface."""
+
+    scene = None
+    robot = None
+
+    def __init__(self, seed: int, rig: DHRig):
+        from twin.analytic import AnalyticBoxWorld
+
+        self.room = AnalyticBoxWorld(seed=seed)
+        self.rig = rig
+
+    def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False) -> list:
+        poses = [np.asarray(T_world_rig, float) @ T for T in self.rig.T_flange_camera]
+        return [self.room.render_lens(c, T) if lenses is None or i in lenses else LensImage.blank(c)
+                for i, (c, T) in enumerate(zip(self.rig.cameras, poses))]
+
+    def close(self) -> None:
+        pass
+
+
+def open_cell(spec: RunSpec, *, lenses=(0, 1), workers: int = 0, with_range: bool = False) -> Cell:
+    """Build the cell of ``spec``.
+
+    Args:
+        spec: the run.
+        lenses: lenses rendered during the run (the desired acquisition always has both).
+        workers: 2 renders the lenses in two worker processes (PyBullet scenes only).
+        with_range: acquisitions (and the desired one) carry range maps.
+
+    Raises:
+        StartError (an InputError): a start, desired pose or scene the run cannot use, naming the run
+        file; CalibrationError for the calibration file; GLUnavailable for renderer 'gl'.
+    """
+    rig = load_rig(spec.camera.calib, width=spec.camera.width)
+    for i, cam in enumerate(rig.cameras):
+        if not cam.mask(spec.feature.border_px).any():
+            raise StartError(f"{spec.source}: field 'feature.border_px': {spec.feature.border_px} px leaves no pixel "
+                             f"of lens c{i + 1} at width {spec.camera.width}")
+    if spec.scene.name == ANALYTIC:
+        return _open_analytic(spec, rig, tuple(lenses), with_range)
+    return _open_pybullet(spec, rig, tuple(lenses), workers, with_range)
+
+
+def _sensor(spec, rig):
+    return SensorModel(spec.sensor, rig.cameras, frame_period_s=spec.loop.frame_period_s)
+
+
+def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
+    from twin.plants import FreeFlyingPlant
+
+    world = AnalyticWorld(spec.scene.seed, rig)
+    room = world.room
+    dp = spec.plant.desired_pose
+    T_world_desired = (pose_from_tu(dp.t_m, dp.thetau_deg) if dp is not None
+                       else make_pose(R_WORLD_RIG_DEFAULT, 0.5 * (room.lo + room.hi)))
+    T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
+    for name, T in (("desired", T_world_desired), ("start", T_world_start)):
+        if not room.contains(T[:3, 3], 0.2):
+            raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the "
+                             f"analytic room with 0.2 m clearance")
+    # the room's walls are the workspace: leaving it (less 5 cm) is a violation, not a crash
+    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + 0.05, cell_box_max=room.hi - 0.05)
+    sensor = _sensor(spec, rig)
+    raw = world.render(T_world_desired, -1, None, with_range)
+    return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
+                desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
+                T_world_start=T_world_start, lenses=lenses, with_range=with_range,
+                describe={"scene": ANALYTIC, "seed": spec.scene.seed})
+
+
+def _check_gl(spec):
+    if spec.render.renderer == "gl":
+        from twin.world.gl_renderer import GLTiles, GLUnavailable
+
+        try:  # fail here with the run file's name, not in a render worker
+            GLTiles.check()
+        except GLUnavailable as exc:
+            raise StartError(f"{spec.source}: field 'render.renderer': {exc}") from None
+
+
+def ready_rig_pose(T_world_base) -> np.ndarray:
+    """T_world_flange of the arm's 'ready' configuration on a mount at ``T_world_base`` (forward
+    kinematics in a scratch client: the world the run renders is not touched)."""
+    from twin.world.assembly import open_world
+
+    with open_world(None, robot=True) as w:
+        w.robot.set_joint_positions(w.robot.named_configuration("ready"))
+        return np.asarray(T_world_base, float) @ w.robot.flange_pose()
+
+
+def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) -> Cell:
+    from twin.plants import ArmPlant, FreeFlyingPlant, StartPoseError, solve_start_configuration
+    from twin.safety import SafetyMonitor
+    from twin.world.assembly import open_world
+    from twin.world.catalog import SceneError
+    from twin.world.renderer import settings_record
+
+    overrides = spec.scene.overrides()
+    if spec.events:
+        overrides["light_schedule"] = {"events": [{"iteration": e.iteration, "state": e.lights} for e in spec.events]}
+    _check_gl(spec)
+    arm = spec.plant.kind == "arm"
+    try:
+        world = open_world(spec.scene.name, spec.scene.seed, overrides=overrides, robot=arm, cameras=rig.cameras,
+                           T_flange_lens=rig.T_flange_camera, settings=spec.render, workers=workers)
+    except SceneError as exc:
+        msg = str(exc)
+        if "has no robot mount" in msg:
+            msg += ": use plant.kind 'free'"
+        raise StartError(f"{spec.source}: scene '{spec.scene.name}': {msg}") from None
+    try:
+        scene, robot = world.scene, world.robot
+        settings = world.renderer.settings
+        q_star = q0 = None
+        monitor = safety_cfg = None
+        if arm:
+            q_star = (np.radians(spec.plant.desired_joints_deg) if spec.plant.desired_joints_deg is not None
+                      else robot.named_configuration("ready"))
+            safety_cfg = scene_safety(spec.safety, scene)
+            monitor = SafetyMonitor(robot, safety_cfg, obstacles=scene.obstacles, floor_z=scene.floor_z,
+                                    table_top_z=scene.table_top_z, table_xy_box=scene.table_xy_box)
+            robot.set_joint_positions(q_star)
+            scene.set_time(DESIRED_TIME_S)
+            viol, _ = monitor.check(0, 0.0, full=True)
+            if viol is not None:
+                raise StartError(f"{spec.source}: the desired configuration violates a limit: {viol.message()}")
+            T_world_desired = robot.flange_pose()
+            try:
+                q0 = solve_start_configuration(robot, q_star, spec.displacement.t_m, spec.displacement.thetau_deg,
+                                               monitor=monitor)
+            except StartPoseError as exc:
+                raise StartError(f"{spec.source}: {exc}") from None
+            robot.set_joint_positions(q_star)
+        else:
+            dp = spec.plant.desired_pose
+            if dp is not None:
+                T_world_desired = pose_from_tu(dp.t_m, dp.thetau_deg)
+            elif scene.T_world_base is not None:
+                T_world_desired = ready_rig_pose(scene.T_world_base)
+            else:
+                T_world_desired = make_pose(R_WORLD_RIG_DEFAULT, 0.5 * (scene.free_box[0] + scene.free_box[1]))
+        T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
+
+        # desired acquisition at q* / the desired pose, lights on, occluders elsewhere
+        scene.set_time(DESIRED_TIME_S)
+        raw = world.render(T_world_desired, -1, None, with_range)
+        if arm:
+            plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.frame_period_s,
+                             substeps=spec.plant.substeps)
+            scene.set_time(0.0)
+            res = plant.reset(q0)
+            if res.violation is not None:
+                raise StartError(f"{spec.source}: the start configuration violates a limit: {res.violation.message()}")
+            T_world_start = plant.rig_pose()  # IK-exact to 0.1 mm / 0.01 deg
+        else:
+            box = scene.cell_box
+            for name, T in (("desired", T_world_desired), ("start", T_world_start)):
+                p = T[:3, 3]
+                if np.any(p < box[0]) or np.any(p > box[1]):
+                    raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is outside the cell "
+                                     f"box of scene '{spec.scene.name}' {np.asarray(box).round(3).tolist()}")
+                if scene.clearance(p) < FREE_CLEARANCE_M:
+                    raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is inside or "
+                                     f"within {100 * FREE_CLEARANCE_M:g} cm of an obstacle of scene '{spec.scene.name}'")
+            plant = FreeFlyingPlant(T_world_start, box[0], box[1])
+
+        describe = {
+            "scene": scene.describe(),
+            "render": settings_record(settings),
+            "opengl": (world.renderer.worker_describe[0] if world.parallel else world.renderer.describe()).get("opengl"),
+            "render_workers": int(workers or 0),
+            "desired_scene_time_s": DESIRED_TIME_S,
+        }
+        view = None
+        if arm:
+            describe["safety"] = safety_cfg.to_dict()
+            describe["arm"] = {"mode": spec.plant.mode, "substeps": plant.substeps, "dls_lambda0": plant.dls_lambda0,
+                               "dls_w0": plant.dls_w0}
+            view = {"urdf_path": str(robot.urdf_path), "T_world_base": np.asarray(scene.T_world_base),
+                    "joint_names": list(robot.joint_names)}
+        sensor = _sensor(spec, rig)
+        return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
+                    desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
+                    T_world_start=T_world_start, q_desired=None if q_star is None else np.asarray(q_star).tolist(),
+                    q_start=None if q0 is None else np.asarray(q0).tolist(), lenses=lenses, with_range=with_range,
+                    describe=describe, view=view)
+    except BaseException:
+        world.close()
+        raise
+
+
+def scene_safety(safety, scene):
+    """The run's SafetyConfig with the scene's cell box where the run file sets none."""
+    import dataclasses
+
+    if safety.cell_box_min is None:
+        box = scene.cell_box
+        return dataclasses.replace(safety, cell_box_min=tuple(map(float, box[0])), cell_box_max=tuple(map(float, box[1])))
+    return safety

@@ -14,7 +14,7 @@
 #   Hamilton, active rotation lens -> flange (scipy.spatial.transform.Rotation.from_quat).
 #   Alternatively a lens may give `thetau_deg: [rx, ry, rz]` (rotation vector theta*u in degrees)
 #   instead of `quaternion_xyzw`; exactly one of the two.
-#   Source: the paper, Sec. V, at full precision (facts/insta360-one-x2.md).
+#   Source: the lens poses the paper gives in Sec. V, at the calibration's full precision.
 format: twin-dh-rig/1
 name: insta360_one_x2
 rig_frame: flange

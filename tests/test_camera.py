@@ -39,8 +39,10 @@ def test_unproject_project_round_trip(cam, rng):
     assert np.all(np.isfinite(uv))
     Xs = cam.unproject(uv)
     np.testing.assert_allclose(Xs, X / np.linalg.norm(X, axis=1, keepdims=True), atol=1e-10)
-    # beyond 90 deg included
-    assert np.any(np.degrees(np.arccos(d[:, 2])) > 90) or cam.xi < 1
+    # the sample reaches the edge of the lens's domain, beyond 90 deg where the model goes there
+    angles = np.degrees(np.arccos(d[:, 2]))
+    assert angles.max() > max_angle - 2
+    assert np.any(angles > 90) == (max_angle > 90)
 
 
 def test_project_unproject_round_trip_whole_image():

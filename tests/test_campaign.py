@@ -131,7 +131,6 @@ def test_repository_campaign_files_parse():
     assert full.poses == small.poses and full.difficulties == small.difficulties
 
 
-@pytest.mark.skipif(not (REPO / "twin/data/scenes/house.yaml").exists(), reason="the house scene is not there yet")
 def test_house_expansion_is_collision_free_and_small_is_a_prefix():
     from twin.apps.campaign import free_space
 

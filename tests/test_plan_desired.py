@@ -39,3 +39,22 @@ def test_plan_desired_command_refuses_bad_input(tmp_path):
                     "displacement: {t_m: [0.1, 0, 0], thetau_deg: [0, 0, 5]}\n")
     res = runner.invoke(cli, ["plan-desired", str(free)])
     assert res.exit_code == 2 and "free.yaml: field 'plant.kind'" in res.output and "Traceback" not in res.output
+
+
+def test_plan_desired_uses_the_run_files_limits(tmp_path):
+    """The planner checks the run's own safety section (and scene seed): limits no arm configuration can
+    meet leave no feasible q*, where the default limits give one."""
+    from click.testing import CliRunner
+
+    from twin.cli import cli
+
+    base = ("experiment: p\nscene: {name: lab, seed: 3}\nplant: {kind: arm}\n"
+            "displacement: {t_m: [0.02, 0, 0], thetau_deg: [0, 0, 2]}\n")
+    ok, strict = tmp_path / "ok.yaml", tmp_path / "strict.yaml"
+    ok.write_text(base)
+    strict.write_text(base + "safety: {manipulability_min: 0.9}\n")
+    runner = CliRunner()
+    res = runner.invoke(cli, ["plan-desired", str(ok), "--samples", "6", "--tube", "0", "--tube-deg", "0"])
+    assert res.exit_code == 0 and "desired_joints_deg:" in res.output, res.output
+    res = runner.invoke(cli, ["plan-desired", str(strict), "--samples", "6", "--tube", "0", "--tube-deg", "0"])
+    assert res.exit_code == 2 and "no feasible desired configuration" in res.output

@@ -189,3 +189,17 @@ def test_start_configuration_refusals(robot, client):
     with pytest.raises(StartPoseError, match="joint limit: joint_3 at 135.0°"):
         solve_start_configuration(robot, np.radians([0, 0, 135, 90, 60, 0]), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                                   SafetyConfig(joint_margin_deg=30.0))
+
+
+def test_plant_substeps_of_the_run_file_are_used():
+    """plant.substeps sets the substeps per camera frame (it used to be parsed and ignored: 8 ran)."""
+    from twin.cell import open_cell
+    from twin.runfile import load_run, runs_dir
+
+    spec = load_run(runs_dir() / "real" / "exp1.yaml").with_fields({"camera.width": 32, "plant.substeps": 4})
+    with open_cell(spec) as cell:
+        assert cell.plant.substeps == 4 and cell.describe["arm"]["substeps"] == 4
+        t0 = cell.plant.time
+        cell.step(np.zeros(6))
+        assert cell.plant.time - t0 == pytest.approx(spec.loop.frame_period_s)
+    ArmPlant  # the plant class the cell built

@@ -462,9 +462,9 @@ def test_history_guard_makes_images_independent_of_earlier_calls(client):
 
     # the renderer defect itself: identical calls in a row alternate between two images
     raw_out = [tile_call() for _ in range(4)]
-    if len(set(raw_out)) == 1:
-        pytest.skip("this state no longer triggers TinyRenderer's call-parity dependence (scene, plan or PyBullet "
-                    "changed): find a new one by rendering each tile of a run's states twice in a row")
+    assert len(set(raw_out)) == 2, ("this pinned state no longer triggers TinyRenderer's call-parity dependence (scene, "
+                                    "plan or PyBullet changed): pin a new one by rendering each tile of a run's states "
+                                    "twice in a row")
     assert raw_out[0] == raw_out[2] != raw_out[1] == raw_out[3]
     # a call in another client does not change it; any even number of calls in between does not either
     other = connect_direct()

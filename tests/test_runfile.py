@@ -53,3 +53,33 @@ def test_malformed_run_file(tmp_path, doc, path, value, pattern):
 
 def test_unreadable_and_not_yaml(tmp_path):
     assert_refuses_unreadable_and_invalid_yaml(load_run, RunFileError, tmp_path, "experiment: [")
+
+
+def test_unknown_safety_key_is_a_one_line_refusal(tmp_path, doc):
+    """An unknown key in the safety section names the file and the field (it used to be a TypeError
+    deep inside the world's construction)."""
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(mutate(doc, ["safety"], {"bogus": 1}, delete=None)))
+    with pytest.raises(RunFileError, match=r"field 'safety\.bogus': expected one of the fields joint_margin_deg"):
+        load_run(p)
+    from click.testing import CliRunner
+
+    from twin.cli import cli
+
+    res = CliRunner().invoke(cli, ["replay", str(p), "--no-record", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "safety.bogus" in res.output and "Traceback" not in res.output
+
+
+def test_round_trip_and_dotted_overrides():
+    """to_doc() is the run file of a spec; with_fields() validates exactly as a file."""
+    from twin.runfile import parse_run
+
+    for p in REAL:
+        s = load_run(p)
+        assert parse_run(s.to_doc(), p) == s
+    s = load_run(REAL[0]).with_fields({"camera.width": 64, "loop.max_iterations": 7, "sensor.vignetting_strength": 0.3,
+                                       "render.ambient": 0.5})
+    assert (s.camera.width, s.loop.max_iterations, s.sensor.vignetting_strength) == (64, 7, 0.3)
+    assert s.scene.light.ambient == 0.5 and s.sensor.auto_exposure  # the rest of the preset stays
+    with pytest.raises(RunFileError, match=r"field 'loop\.max_iterations': expected an integer in \[1, "):
+        load_run(REAL[0]).with_fields({"loop.max_iterations": 0})

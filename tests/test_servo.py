@@ -171,3 +171,28 @@ def test_skipping_the_unused_lens_does_not_change_hpvs(tmp_path):
     b = execute(spec(), "hpvs-c2", tmp_path / "norec", record=False, progress=False)
     ta, tb = np.load(tmp_path / "rec" / "trace.npz"), np.load(tmp_path / "norec" / "trace.npz")
     assert a.iterations == b.iterations and np.array_equal(ta["T_world_rig"], tb["T_world_rig"])
+
+
+def test_one_lens_image_class_for_every_producer():
+    """The analytic world and the renderer hand the loop the same record type."""
+    import twin.analytic
+    import twin.world.renderer
+    from twin.records import LensImage
+
+    assert twin.analytic.LensImage is LensImage and twin.world.renderer.LensImage is LensImage
+    rig = load_rig(width=32)
+    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.geometry import make_pose
+
+    acq = AnalyticBoxWorld().render(rig.cameras, lens_poses(make_pose(t=[0, 0, 1.3]), rig.T_flange_camera))
+    assert all(type(a) is LensImage for a in acq)
+
+
+def test_servo_free_rig_without_desired_pose_uses_the_scene_default(tmp_path):
+    """`twin servo --plant free` needs no --desired-pose: the analytic room's default is its centre."""
+    r = subprocess.run([sys.executable, "-m", "twin.cli", "servo", "--plant", "free", "--scene", "analytic",
+                        "--displacement", "0.05", "0", "0", "0", "0", "2", "--width", "48", "--max-iter", "3",
+                        "--no-record", "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    s = read_summary(tmp_path / "o")
+    assert s.iterations == 3 and np.allclose(s.T_world_desired[:3, 3], [0.0, 0.0, 1.5])

@@ -1,13 +1,33 @@
 """Digital twin for dual-hemispherical photometric visual servoing (DHPVS).
 
-Floors (imports flow downwards only):
-    core   : camera, calib, geometry, photometric, control, analytic  (no PyBullet)
-    world  : twin.world.*  (PyBullet client, robot, scenes, renderer)
-    plants : twin.plants, twin.safety
-    loop   : twin.servo
-    sinks  : twin.sinks
-    apps   : twin.apps.*
-    cli    : twin.cli
+The package is built in floors; a module imports only from its own floor or the floors below
+(``tests/test_layers.py`` walks every import and fails on an upward one or on a circle):
+
+    base   geometry, camera, timing, validate, yamlio, fmt, records, rundir   (numpy, scipy, OpenCV, YAML)
+    core   calib, photometric, control, realism, metrics, analytic            (no PyBullet)
+    world  twin.world.*: the PyBullet client, scenes, robot, renderers
+    plants plants, safety                                                     (no PyBullet)
+    loop   servo
+    spec   runfile, campaignfile: run and campaign files -> typed specs
+    cell   cell: a run's world, plant, sensor and desired acquisition
+    sinks  twin.sinks.*, campaign_store
+    apps   twin.apps.*: replay, servo, campaign, table, analyze, bench, snapshot, plan-desired
+    cli    cli
 """
 
 __version__ = "0.1.0"
+
+#: The floors, lowest first: (name, module prefixes). A module's floor is that of its longest prefix.
+LAYERS = (
+    ("base", ("twin.geometry", "twin.camera", "twin.timing", "twin.validate", "twin.yamlio", "twin.fmt",
+              "twin.records", "twin.rundir")),
+    ("core", ("twin.calib", "twin.photometric", "twin.control", "twin.realism", "twin.metrics", "twin.analytic")),
+    ("world", ("twin.world",)),
+    ("plants", ("twin.plants", "twin.safety")),
+    ("loop", ("twin.servo",)),
+    ("spec", ("twin.runfile", "twin.campaignfile")),
+    ("cell", ("twin.cell",)),
+    ("sinks", ("twin.sinks", "twin.campaign_store")),
+    ("apps", ("twin.apps",)),
+    ("cli", ("twin.cli",)),
+)

@@ -9,27 +9,11 @@ matrix without renderer artefacts, and the world doubles as a fast free-flying p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from twin.camera import UnifiedCamera
 from twin.geometry import transform_points
-
-
-@dataclass(frozen=True)
-class LensImage:
-    """One lens's acquisition: grey levels (0-255, float32), validity mask, range (m) or None."""
-
-    image: np.ndarray
-    mask: np.ndarray
-    range_m: np.ndarray | None = None
-
-    @classmethod
-    def blank(cls, camera: UnifiedCamera) -> "LensImage":
-        """A lens that is not acquired: zeros, no valid pixel."""
-        z = np.zeros((camera.height, camera.width), np.float32)
-        return cls(z, np.zeros(z.shape, bool), None)
+from twin.records import LensImage
 
 
 class AnalyticBoxWorld:
@@ -98,4 +82,4 @@ def lens_poses(T_world_rig: np.ndarray, T_rig_lenses) -> list[np.ndarray]:
     return [np.asarray(T_world_rig) @ T for T in T_rig_lenses]
 
 
-__all__ = ["AnalyticBoxWorld", "LensImage", "lens_poses", "transform_points"]
+__all__ = ["AnalyticBoxWorld", "lens_poses", "transform_points"]

@@ -288,67 +288,39 @@ class RunResult:
 
 
 # ---------------------------------------------------------------------------------- summary.json
-def _pose(v, name):
-    if v is None:
-        return None
+def _kind(test, what, convert=None):
+    """A field reader: ``test(v)`` or ValueError('<name> is not <what>'), then ``convert(v)``."""
+    def read(v, name):
+        if not test(v):
+            raise ValueError(f"{name} is not {what}")
+        return convert(v) if convert else v
+    return read
+
+
+def _optional(read):
+    return lambda v, name: None if v is None else read(v, name)
+
+
+def _as_pose(v):
     a = np.asarray(v, dtype=float)
     if a.shape != (4, 4):
-        raise ValueError(f"{name} is not a 4x4 pose")
+        raise ValueError("not a 4x4 pose")
     return a
 
 
-def _opt_float(v, name):
-    if v is None:
-        return None
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"{name} is not a number")
-    return float(v)
+def _is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _list_or_none(v, name):
-    if v is None:
-        return None
-    if not isinstance(v, (list, tuple)):
-        raise ValueError(f"{name} is not a list")
-    return [float(x) for x in v]
-
-
-def _dict(v, name, allow_none=True):
-    if v is None and allow_none:
-        return None
-    if not isinstance(v, dict):
-        raise ValueError(f"{name} is not a mapping")
-    return v
-
-
-def _str(v, name):
-    if not isinstance(v, str):
-        raise ValueError(f"{name} is not a string")
-    return v
-
-
-def _outcome(v, name):
-    if v not in OUTCOMES:
-        raise ValueError(f"{name} {v!r} is not one of {', '.join(OUTCOMES)}")
-    return v
-
-
-def _bool(v, name):
-    if not isinstance(v, bool):
-        raise ValueError(f"{name} is not true or false")
-    return v
-
-
-def _int(v, name):
-    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-        raise ValueError(f"{name} is not a non-negative integer")
-    return v
-
-
-def _float(v, name):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"{name} is not a number")
-    return float(v)
+_str = _kind(lambda v: isinstance(v, str), "a string")
+_bool = _kind(lambda v: isinstance(v, bool), "true or false")
+_int = _kind(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "a non-negative integer")
+_float = _kind(_is_number, "a number", float)
+_outcome = _kind(lambda v: v in OUTCOMES, f"one of {', '.join(OUTCOMES)}")
+_opt_float = _optional(_float)
+_dict = _optional(_kind(lambda v: isinstance(v, dict), "a mapping"))
+_list_or_none = _optional(_kind(lambda v: isinstance(v, (list, tuple)), "a list", lambda v: [float(x) for x in v]))
+_pose = _optional(_kind(lambda v: isinstance(v, (list, tuple, np.ndarray)), "a 4x4 pose", _as_pose))
 
 
 def _pose_error(v, name):
@@ -357,10 +329,6 @@ def _pose_error(v, name):
 
 def _violation(v, name):
     return None if v is None else Violation.from_dict(v)
-
-
-def _anything(v, name):
-    return v
 
 
 #: summary.json fields: name -> (reader, required). Readers raise ValueError / RecordError.

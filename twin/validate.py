@@ -305,7 +305,7 @@ def from_mapping(cls, data, *, source="<input>", section: str = "", error: type[
         kw = {}
         for k, v in d.items():
             name = aliases.get(k, k)
-            if name not in names or (k in names and k in aliases.values()):
+            if name not in names or (k not in aliases and k in aliases.values()):
                 raise FieldError(join(section, k), f"one of the fields {', '.join(allowed)} (unknown field)")
             kw[name] = coerce(v, hints[name], join(section, k), source, error)
         obj = dataclasses.replace(base, **kw) if base is not None else cls(**kw)

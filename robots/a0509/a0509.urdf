@@ -2,9 +2,9 @@
 <!--
   Doosan A0509 + camera bracket + Insta360 ONE X2, written by hand for the DHPVS twin.
 
-  Every number comes from /work/shared/facts/a0509.md (transcribed from Doosan's public description
-  packages R1/R2 and controller files C1) or from calib/insta360_one_x2.yaml; no upstream URDF, xacro
-  or mesh was copied. See robots/a0509/README.md for the source of every number.
+  Every number comes from Doosan's public description packages R1/R2 and controller files C1 (named
+  in robots/a0509/README.md, with the source of every number) or from calib/insta360_one_x2.yaml; no
+  upstream URDF, xacro or mesh was copied.
 
   Units: m, rad, kg, kg m^2, N m, rad/s.
   Names follow R2 (base_link, link_1..link_6, joint_1..joint_6); J1 height is R1's 0.1555 m, so the
@@ -13,7 +13,7 @@
   Collision: Doosan's own capsule model (C1 BV/MF_A0509.xml) for link_2..link_5 (PyBullet capsule:
   along local z, `length` = distance between the two hemisphere centres), cylinders for base_link,
   link_1 and link_6, boxes for the bracket and the camera body.
-  Visual: primitives sized from the collision-mesh AABBs (facts, section 4).
+  Visual: primitives sized from the collision-mesh AABBs (R1 meshes).
   Camera: lens_c1 / lens_c2 are massless frames whose poses in link_6 equal T_flange_lens of
   calib/insta360_one_x2.yaml (composed through camera_mount and camera_body; rpy at 16 digits).
 -->

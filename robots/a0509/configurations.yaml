@@ -1,7 +1,7 @@
 # Named joint configurations of the Doosan A0509 (+ Insta360 ONE X2 rig), joint_1 .. joint_6.
 # Units: degrees (twin.world.robot.A0509.named_configuration returns radians).
 # Flange = link_6 origin; "base" = base_link; heights are above base_link.
-#   zero : the arm straight up, flange 1.0555 m above the base (facts/a0509.md sec. 1). Singular
+#   zero : the arm straight up, flange 1.0555 m above the base (robots/a0509/README.md). Singular
 #          (J3 = J5 = 0): manipulability 0; do not servo from here.
 #   home : Doosan's homing pose (J3 = J5 = 90 deg): flange 0.367 m in front of the J1 axis, 0.440 m up,
 #          pointing down; the camera then points back toward the base. Manipulability 0.055 m^3.

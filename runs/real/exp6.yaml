@@ -16,7 +16,7 @@ methods: [dhpvs, hpvs-c1, hpvs-c2]
 camera: {width: 160}   # px per lens; intrinsics scaled exactly from calib/insta360_one_x2.yaml
 feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
 control: {law: gn, gain: 15.0, L_at: current}   # v = -lambda L+ e (eq. 10), lambda in 1/s
-sensor: {preset: realistic}   # issue 8: the real cell's camera; `twin replay --preset ideal` for an ideal one
+sensor: {preset: realistic}   # the real cell's camera (README, sensor presets); `twin replay --preset ideal` for an ideal one
 loop: {max_iterations: 600, frame_period_s: 0.0333333333}   # the ONE X2's 30 Hz
 events:   # ceiling lights switched off and on twice (paper: around iterations 120 and 260)
   - {iteration: 110, lights: 'off'}

@@ -18,20 +18,31 @@ Tables:
 Only the campaign's parent process writes, one transaction per finished run, so a campaign killed
 at any moment keeps every run already finished and never holds a half-written row. Interrupted
 runs are never written: they are simply not finished, and ``--resume`` runs them again.
+
+One writer at a time: a writer holds an exclusive lock on ``DIR/.campaign.lock`` (flock; the
+system releases it when the process ends, also when it is killed), and a second campaign on the
+same directory is refused. ``--resume`` trusts a 'done' row only when it is whole (its summary
+parses as a RunSummary and agrees with its metric columns): other rows are run again. A file that
+is not a campaign database (corrupt, truncated, a directory) is refused with one line and never
+written over.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import math
+import os
 import sqlite3
 import time
 from pathlib import Path
 
-from twin.records import RunSummary
+from twin.records import RecordError, RunSummary
 from twin.validate import InputError
 from twin.rundir import json_default
 
 DB_NAME = "results.sqlite"
+LOCK_NAME = ".campaign.lock"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -72,6 +83,45 @@ class CampaignStoreError(InputError):
     """The results directory cannot be used as asked (exists without --resume, other config...)."""
 
 
+def _lock(out_dir: Path):
+    """An exclusive lock on the directory's lock file, or CampaignStoreError when another holds it."""
+    path = out_dir / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise CampaignStoreError(f"{path}: cannot lock the results directory: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise CampaignStoreError(f"{out_dir}: another campaign is writing this directory ({holder}): wait for it to "
+                                 f"end, or choose another --out directory") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} since {time.strftime('%Y-%m-%dT%H:%M:%S')}".encode(), 0)
+    return fd
+
+
+def _check_file(path: Path) -> None:
+    if path.exists() and not path.is_file():
+        raise CampaignStoreError(f"{path}: not a campaign results database (it is not a regular file)")
+
+
+def _row_problem(row, summary_reader) -> str | None:
+    """Why a 'done' row cannot be trusted, or None."""
+    try:
+        s = summary_reader(row)
+    except (RecordError, ValueError, TypeError) as exc:
+        return f"its summary does not follow the schema ({str(exc)[:120]})"
+    checks = {"outcome": s.outcome, "cs": int(bool(s.converged)), "iterations": s.iterations,
+              "tl_m": s.trajectory_length_m, "ta_m2": s.trajectory_area_m2}
+    for col, want in checks.items():
+        got = row[col]
+        if got is None or (isinstance(want, float) and not (math.isfinite(got) and abs(got - want) <= 1e-9 * max(1, abs(want))))\
+                or (not isinstance(want, float) and got != want):
+            return f"column {col} ({got!r}) disagrees with its summary ({want!r})"
+    return None
+
 
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -84,9 +134,10 @@ class CampaignStore:
     for reading (``twin table``).
     """
 
-    def __init__(self, path: Path, conn: sqlite3.Connection):
+    def __init__(self, path: Path, conn: sqlite3.Connection, lock_fd: int | None = None):
         self.path = Path(path)
         self.conn = conn
+        self._lock_fd = lock_fd
 
     # -- opening ---------------------------------------------------------------------------
     @staticmethod
@@ -101,6 +152,7 @@ class CampaignStore:
     def check_new(out_dir) -> None:
         """Raise if ``out_dir`` already holds a results database (a new campaign needs --resume or another --out)."""
         path = Path(out_dir) / DB_NAME
+        _check_file(path)
         if path.exists():
             raise CampaignStoreError(
                 f"{path} already exists: pass --resume to continue that campaign, or choose another --out directory")
@@ -108,32 +160,45 @@ class CampaignStore:
     @classmethod
     def create(cls, out_dir, meta: dict) -> "CampaignStore":
         """A new ``out_dir/results.sqlite``; refuses if one exists (use :meth:`resume`)."""
-        out_dir = Path(out_dir)
+        from twin.rundir import make_dir
+
+        out_dir = make_dir(out_dir)
         path = out_dir / DB_NAME
-        cls.check_new(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        conn = cls._connect(path)
-        conn.executescript(_SCHEMA)
-        with conn:
-            conn.execute("BEGIN")
-            for k, v in meta.items():
-                conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                             (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
-            conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('created_at', ?)", (_now(),))
-        return cls(path, conn)
+        fd = _lock(out_dir)
+        try:
+            cls.check_new(out_dir)
+            conn = cls._connect(path)
+            conn.executescript(_SCHEMA)
+            with conn:
+                conn.execute("BEGIN")
+                for k, v in meta.items():
+                    conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
+                                 (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
+                conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('created_at', ?)", (_now(),))
+        except BaseException:
+            os.close(fd)
+            raise
+        return cls(path, conn, fd)
 
     @classmethod
     def resume(cls, out_dir, config_hash: str, update_meta: dict | None = None) -> "CampaignStore":
         """An existing ``out_dir/results.sqlite`` made by the same configuration (same hash)."""
         path = Path(out_dir) / DB_NAME
+        _check_file(path)
         if not path.exists():
             raise CampaignStoreError(f"{path}: nothing to resume (no results database); run without --resume to start")
-        store = cls(path, cls._connect(path))
+        fd = _lock(Path(out_dir))
+        try:
+            store = cls(path, cls._connect(path), fd)
+        except sqlite3.DatabaseError as exc:
+            os.close(fd)
+            raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
         try:
             theirs = store.meta().get("config_hash")
+            store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
         except sqlite3.DatabaseError as exc:
             store.close()
-            raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
+            raise CampaignStoreError(f"{path}: not a campaign results database ({exc}); it is left as it is") from None
         if theirs != config_hash:
             src = store.meta().get("config_path", "?")
             store.close()
@@ -152,13 +217,18 @@ class CampaignStore:
     @classmethod
     def open_read(cls, out_dir) -> "CampaignStore":
         path = Path(out_dir) / DB_NAME
+        _check_file(path)
         if not path.exists():
             raise CampaignStoreError(f"{path}: no results database (run `twin campaign CONFIG --out {out_dir}` first)")
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        try:
+            conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        except sqlite3.DatabaseError as exc:
+            raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
         conn.row_factory = sqlite3.Row
         store = cls(path, conn)
         try:
             store.meta()
+            store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
         except sqlite3.DatabaseError as exc:
             store.close()
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
@@ -166,6 +236,9 @@ class CampaignStore:
 
     def close(self) -> None:
         self.conn.close()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)         # releases the lock
+            self._lock_fd = None
 
     def __enter__(self):
         return self
@@ -176,7 +249,7 @@ class CampaignStore:
     # -- reading ---------------------------------------------------------------------------
     def meta(self) -> dict:
         out = {}
-        for k, v in self.conn.execute("SELECT key, value FROM meta"):
+        for k, v in self.conn.execute("SELECT key, value FROM meta").fetchall():
             try:
                 out[k] = json.loads(v)
             except ValueError:
@@ -184,14 +257,33 @@ class CampaignStore:
         return out
 
     def done_ids(self) -> set[str]:
-        return {r[0] for r in self.conn.execute("SELECT run_id FROM runs WHERE status = 'done'")}
+        """The runs whose 'done' rows are whole (:meth:`invalid_rows` are not among them)."""
+        bad = {rid for rid, _ in self.invalid_rows()}
+        return {r[0] for r in self._query("SELECT run_id FROM runs WHERE status = 'done'") if r[0] not in bad}
+
+    def invalid_rows(self) -> list[tuple[str, str]]:
+        """[(run_id, why)] of the 'done' rows that cannot be trusted (run again on --resume, left out of
+        tables)."""
+        return [(r["run_id"], why) for r in self._query("SELECT * FROM runs WHERE status = 'done' ORDER BY seq")
+                if (why := _row_problem(r, self.summary)) is not None]
 
     def rows(self, status: str | None = "done") -> list[dict]:
+        """Rows of a status ('done': the whole ones only), in run order."""
         q = "SELECT * FROM runs" + (" WHERE status = ?" if status else "") + " ORDER BY seq"
-        return [dict(r) for r in self.conn.execute(q, (status,) if status else ())]
+        rows = [dict(r) for r in self._query(q, (status,) if status else ())]
+        if status == "done":
+            bad = {rid for rid, _ in self.invalid_rows()}
+            rows = [r for r in rows if r["run_id"] not in bad]
+        return rows
+
+    def _query(self, q: str, args=()):
+        try:
+            return self.conn.execute(q, args).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise CampaignStoreError(f"{self.path}: not a campaign results database ({exc})") from None
 
     def count(self, status: str = "done") -> int:
-        return self.conn.execute("SELECT COUNT(*) FROM runs WHERE status = ?", (status,)).fetchone()[0]
+        return len(self.rows(status))
 
     # -- writing (the campaign's parent process only) ----------------------------------------
     def record_done(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, summary: RunSummary) -> None:
@@ -209,8 +301,11 @@ class CampaignStore:
         )
         self._write(row)
 
-    def summary(self, row: dict) -> RunSummary:
+    @staticmethod
+    def summary(row) -> RunSummary:
         """The RunSummary of a 'done' row (RecordError if its summary does not follow the schema)."""
+        if row["summary_json"] is None:
+            raise RecordError("no summary")
         return RunSummary.from_dict(json.loads(row["summary_json"]))
 
     def record_error(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, error: str) -> None:

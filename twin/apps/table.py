@@ -245,6 +245,7 @@ def build_table(out_dir, png: bool = True) -> str:
         meta = store.meta()
         rows = store.rows("done")
         errors = store.rows("error")
+        invalid = store.invalid_rows()
     cfg = meta.get("config_json") or {}
     methods = [m for m in cfg.get("methods", list(LABELS))]
     difficulties = list((cfg.get("difficulties") or {}).keys()) or sorted({r["difficulty"] for r in rows})
@@ -256,7 +257,9 @@ def build_table(out_dir, png: bool = True) -> str:
     md = [f"# {name}: {cfg.get('title', '')}".rstrip(": "), "",
           f"{len(rows)} of {n_total} runs done" + (f", {len(errors)} raised (not averaged: "
                                                    f"{', '.join(r['run_id'] for r in errors[:10])}"
-                                                   f"{' …' if len(errors) > 10 else ''})" if errors else "") + ".",
+                                                   f"{' …' if len(errors) > 10 else ''})" if errors else "")
+          + (f", {len(invalid)} rows left out as not whole ({'; '.join(f'{r}: {w}' for r, w in invalid[:5])}"
+             f"{' …' if len(invalid) > 5 else ''}; `twin campaign --resume` runs them again)" if invalid else "") + ".",
           f"Scene {cfg.get('scene', {}).get('name')!s} (seed {cfg.get('scene', {}).get('seed')!s}), "
           f"{cfg.get('n_poses')} desired poses, campaign seed {cfg.get('seed')}.", "",
           markdown(agg_all, paper, methods, difficulties,

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from twin.validate import InputError, show
+from twin.validate import (FieldError, InputError, boolean, choice, keys, located, mapping, number, sequence, show,
+                           text, vector)
 from twin.yamlio import read_yaml
 
 SCENE_FORMAT = "twin-scene/1"
@@ -48,21 +49,40 @@ def _deep_merge(a: dict, b: dict) -> dict:
     return out
 
 
-def scene_params(name: str, **overrides) -> dict:
-    """The merged parameters of scene ``name``: its YAML (over its ``base`` scene's, if any), then
-    ``overrides`` deep-merged on top (dicts merge, other values replace)."""
+def _scene_doc(name: str, chain: tuple = ()) -> tuple[dict, Path]:
+    """The scene file's document merged over its ``base`` chain, and the file."""
     known = sorted(q.stem for q in scenes_dir().glob("*.yaml"))
-    if name not in known:
+    if not isinstance(name, str) or name not in known:
         raise SceneError(f"unknown scene {show(name)} (known: {', '.join(known)})")
     path = scenes_dir() / f"{name}.yaml"
     doc = read_yaml(path, "scene file", SceneError)
-    if not isinstance(doc, dict) or doc.get("format") != SCENE_FORMAT:
-        raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}")
+    if doc.get("format") != SCENE_FORMAT:
+        raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}, got {show(doc.get('format'))}")
     base = doc.pop("base", None)
-    if base:
-        doc = _deep_merge(scene_params(base), doc)
+    if base is not None:
+        if base in chain + (name,):
+            raise SceneError(f"{path}: field 'base': {show(base)} is already in its chain of bases {list(chain + (name,))}")
+        doc = _deep_merge(_scene_doc(base, chain + (name,))[0], doc)
+    return doc, path
+
+
+def scene_params(name: str, **overrides) -> dict:
+    """The merged, validated parameters of scene ``name``: its YAML (over its ``base`` scene's, if
+    any), then ``overrides`` deep-merged on top (dicts merge, other values replace).
+
+    Raises:
+        SceneError: naming the scene file, the field and what was expected (for the merged
+        parameters: a field the overrides set is named the same way).
+    """
+    doc, path = _scene_doc(name)
+    doc = _deep_merge(doc, overrides) if overrides else doc
+    try:
+        validate_scene(doc)
+    except FieldError as exc:
+        where = f"{path}" + (" (with the run's overrides)" if overrides else "")
+        raise located(SceneError, where, exc.field, exc.detail) from None
     doc["name"] = name
-    return _deep_merge(doc, overrides) if overrides else doc
+    return doc
 
 
 def yaw_pose(position, yaw_deg: float = 0.0) -> np.ndarray:
@@ -84,3 +104,184 @@ def base_pose_from_params(params: dict) -> np.ndarray | None:
     return T_mount @ yaw_pose([dx, dy, sz], m.get("base_yaw_deg", 0.0))
 
 
+
+
+# --------------------------------------------------------------------------------------------
+# Validation of the merged parameters
+# --------------------------------------------------------------------------------------------
+
+#: Object types the scene builder knows (twin.world.scenes._furniture_groups).
+OBJECT_TYPES = ("box", "cabinet", "machine", "pillar", "crate", "panel", "lamp", "rug", "counter", "tv", "table",
+                "desk", "workbench", "shelf", "rack", "chair", "sofa", "bed", "plant", "glass_panel", "tank")
+MOUNT_TYPES = ("table", "pedestal", "desk", "workbench", "box")
+WALLS = ("north", "south", "east", "west")
+TOP_KEYS = ("format", "name", "description", "base", "floor_z", "max_cell_m", "texture_scale", "shell", "robot_mount",
+            "light", "light_schedule", "cell_box", "free_boxes", "wall_items", "inner_walls", "objects", "people")
+MAX_ITEMS = 500
+#: Scene coordinates stay within this distance of the origin (m).
+EXTENT_M = 1000.0
+
+
+def _coords(v, fld, n):
+    return vector(v, fld, n, lo=-EXTENT_M, hi=EXTENT_M, unit="m")
+
+
+def _sizes(v, fld, n):
+    return vector(v, fld, n, lo=0.0, lo_open=True, hi=EXTENT_M, unit="m")
+
+
+def _texture(t, fld, need_kind=False):
+    from twin.world.textures import KINDS
+
+    keys(t, fld, ("kind",) if need_kind else (), ("tile_m", "variant", "size", "blur_px") + (() if need_kind else ("kind",)))
+    if "kind" in t:
+        choice(t["kind"], f"{fld}.kind", tuple(KINDS))
+    if "tile_m" in t:
+        number(t["tile_m"], f"{fld}.tile_m", lo=0.0, lo_open=True, hi=100.0, unit="m")
+    if "variant" in t:
+        number(t["variant"], f"{fld}.variant", lo=0, hi=100, integer=True)
+    if "size" in t:
+        number(t["size"], f"{fld}.size", lo=8, hi=2048, integer=True, unit="texels")
+    if t.get("blur_px") is not None:
+        number(t["blur_px"], f"{fld}.blur_px", lo=0.0, hi=64.0, unit="texels")
+
+
+def _box(b, fld, named=False):
+    keys(b, fld, ("min_m", "max_m") + (("name",) if named else ()), ())
+    lo, hi = _coords(b["min_m"], f"{fld}.min_m", 3), _coords(b["max_m"], f"{fld}.max_m", 3)
+    if any(a >= c for a, c in zip(lo, hi)):
+        raise FieldError(f"{fld}.max_m", f"above min_m {list(lo)} on every axis", list(hi))
+    if named:
+        text(b["name"], f"{fld}.name", max_len=64, allow_empty=False)
+
+
+def _names(items, fld, seen: set):
+    for i, it in enumerate(items):
+        name = text(it.get("name"), f"{fld}[{i}].name", max_len=64, allow_empty=False)
+        if name in seen:
+            raise FieldError(f"{fld}[{i}].name", "a name no other body of the scene has", name)
+        seen.add(name)
+
+
+def validate_scene(p: dict) -> None:
+    """Check merged scene parameters (raises FieldError naming the field)."""
+    keys(p, "", ("format", "shell", "free_boxes"), [k for k in TOP_KEYS if k not in ("format", "shell", "free_boxes")])
+    choice(p["format"], "format", (SCENE_FORMAT,))
+    text(p.get("description", ""), "description", max_len=300)
+    number(p.get("floor_z", 0.0), "floor_z", lo=-100.0, hi=100.0, unit="m")
+    number(p.get("max_cell_m", 2.0), "max_cell_m", lo=0.05, hi=100.0, unit="m")
+    number(p.get("texture_scale", 1.0), "texture_scale", lo=0.0, lo_open=True, hi=100.0)
+    sh = keys(p["shell"], "shell", ("min_m", "max_m", "textures"), ("wall_thickness_m",))
+    _box({"min_m": sh["min_m"], "max_m": sh["max_m"]}, "shell")
+    number(sh.get("wall_thickness_m", 0.2), "shell.wall_thickness_m", lo=0.0, lo_open=True, hi=10.0, unit="m")
+    tx = keys(sh["textures"], "shell.textures", ("floor", "ceiling", "walls"))
+    for k, t in tx.items():
+        _texture(t, f"shell.textures.{k}", need_kind=True)
+    seen = {"floor", "ceiling", "wall_west", "wall_east", "wall_south", "wall_north"}
+    m = p.get("robot_mount")
+    if m is not None:
+        keys(m, "robot_mount", ("size_m", "position_m"), ("name", "type", "yaw_deg", "base_offset_m", "base_yaw_deg",
+                                                          "texture", "textures"))
+        _sizes(m["size_m"], "robot_mount.size_m", 3)
+        _coords(m["position_m"], "robot_mount.position_m", 2)
+        choice(m.get("type", "table"), "robot_mount.type", MOUNT_TYPES)
+        _names([{"name": m.get("name", "table")}], "robot_mount", seen)
+        for k in ("yaw_deg", "base_yaw_deg"):
+            number(m.get(k, 0.0), f"robot_mount.{k}", lo=-360.0, hi=360.0, unit="deg")
+        vector(m.get("base_offset_m", [0.0, 0.0]), "robot_mount.base_offset_m", 2, lo=-10.0, hi=10.0, unit="m")
+        _texture(m.get("texture") or {}, "robot_mount.texture")
+    if p.get("light") is not None:
+        from twin.world.settings import LightSettings
+
+        lt = mapping(p["light"], "light")
+        try:
+            LightSettings(**keys(lt, "light", (), tuple(f for f in LightSettings.__dataclass_fields__)))
+        except FieldError as exc:
+            raise FieldError(f"light.{exc.field}", exc.expected, exc.value) from None
+    sch = p.get("light_schedule")
+    if sch is not None:
+        if not isinstance(sch, dict):
+            raise FieldError("light_schedule", "a mapping {off: {...}, events: [...]}", sch)
+        for k in sch:
+            if k not in ("off", False, "events"):
+                raise FieldError(f"light_schedule.{show(k, 30)}", "one of the fields off, events (unknown field)")
+        off = sch.get("off", sch.get(False))
+        if off is not None:
+            keys(off, "light_schedule.off", (), ("ambient", "diffuse", "specular", "color", "direction"))
+            for k in ("ambient", "diffuse", "specular"):
+                if k in off:
+                    number(off[k], f"light_schedule.off.{k}", lo=0.0, hi=10.0)
+            for k in ("color", "direction"):
+                if k in off:
+                    vector(off[k], f"light_schedule.off.{k}", 3, lo=-1e6, hi=1e6)
+        for i, ev in enumerate(sequence(sch.get("events"), "light_schedule.events", max_len=10_000)):
+            keys(ev, f"light_schedule.events[{i}]", ("iteration", "state"))
+            number(ev["iteration"], f"light_schedule.events[{i}].iteration", lo=0, hi=10**6, integer=True)
+            choice(ev["state"], f"light_schedule.events[{i}].state", ("on", "off", True, False))
+    if p.get("cell_box") is not None:
+        _box(p["cell_box"], "cell_box")
+    fb = sequence(p["free_boxes"], "free_boxes", min_len=1, max_len=MAX_ITEMS)
+    for i, b in enumerate(fb):
+        _box(b, f"free_boxes[{i}]", named=True)
+    items = sequence(p.get("wall_items"), "wall_items", max_len=MAX_ITEMS)
+    for i, it in enumerate(items):
+        f = f"wall_items[{i}]"
+        keys(it, f, ("name", "wall", "at_m", "size_m"), ("depth_m", "texture"))
+        choice(it["wall"], f"{f}.wall", WALLS)
+        _coords(it["at_m"], f"{f}.at_m", 2)
+        _sizes(it["size_m"], f"{f}.size_m", 2)
+        number(it.get("depth_m", 0.02), f"{f}.depth_m", lo=0.0, lo_open=True, hi=2.0, unit="m")
+        if "texture" in it:
+            _texture(it["texture"], f"{f}.texture", need_kind=True)
+    _names(items, "wall_items", seen)
+    walls = sequence(p.get("inner_walls"), "inner_walls", max_len=MAX_ITEMS)
+    for i, w in enumerate(walls):
+        f = f"inner_walls[{i}]"
+        keys(w, f, ("name", "axis", "at_m", "span_m"), ("thickness_m", "height_m", "openings", "texture"))
+        choice(w["axis"], f"{f}.axis", ("x", "y"))
+        number(w["at_m"], f"{f}.at_m", lo=-EXTENT_M, hi=EXTENT_M, unit="m")
+        a, b = _coords(w["span_m"], f"{f}.span_m", 2)
+        if b <= a:
+            raise FieldError(f"{f}.span_m", "[start, end] with start < end", [a, b])
+        number(w.get("thickness_m", 0.12), f"{f}.thickness_m", lo=0.0, lo_open=True, hi=5.0, unit="m")
+        if "height_m" in w:
+            number(w["height_m"], f"{f}.height_m", lo=0.0, lo_open=True, hi=EXTENT_M, unit="m")
+        for j, o in enumerate(sequence(w.get("openings"), f"{f}.openings", max_len=100)):
+            keys(o, f"{f}.openings[{j}]", ("center_m",), ("width_m", "height_m"))
+            number(o["center_m"], f"{f}.openings[{j}].center_m", lo=-EXTENT_M, hi=EXTENT_M, unit="m")
+            for k in ("width_m", "height_m"):
+                if k in o:
+                    number(o[k], f"{f}.openings[{j}].{k}", lo=0.0, lo_open=True, hi=100.0, unit="m")
+        if "texture" in w:
+            _texture(w["texture"], f"{f}.texture", need_kind=True)
+    _names(walls, "inner_walls", seen)
+    objs = sequence(p.get("objects"), "objects", max_len=MAX_ITEMS)
+    for i, o in enumerate(objs):
+        f = f"objects[{i}]"
+        keys(o, f, ("name", "size_m", "position_m"), ("type", "yaw_deg", "shelves", "books", "texture", "textures"))
+        choice(o.get("type", "box"), f"{f}.type", OBJECT_TYPES)
+        _sizes(o["size_m"], f"{f}.size_m", 3)
+        pos = o["position_m"]
+        _coords(pos, f"{f}.position_m", 3 if isinstance(pos, (list, tuple)) and len(pos) == 3 else 2)
+        number(o.get("yaw_deg", 0.0), f"{f}.yaw_deg", lo=-360.0, hi=360.0, unit="deg")
+        number(o.get("shelves", 4), f"{f}.shelves", lo=1, hi=50, integer=True)
+        boolean(o.get("books", True), f"{f}.books")
+        _texture(o.get("texture") or {}, f"{f}.texture")
+        for g, t in mapping(o.get("textures"), f"{f}.textures").items():
+            _texture(t, f"{f}.textures.{g}")
+    _names(objs, "objects", seen)
+    people = sequence(p.get("people"), "people", max_len=100)
+    for i, per in enumerate(people):
+        f = f"people[{i}]"
+        keys(per, f, ("name", "path_m"), ("closed", "speed_mps", "phase_m", "texture"))
+        path = sequence(per["path_m"], f"{f}.path_m", min_len=2, max_len=1000)
+        pts = [_coords(q, f"{f}.path_m[{j}]", 2) for j, q in enumerate(path)]
+        if all(q == pts[0] for q in pts):
+            raise FieldError(f"{f}.path_m", "at least two different points", per["path_m"])
+        boolean(per.get("closed", True), f"{f}.closed")
+        number(per.get("speed_mps", 0.6), f"{f}.speed_mps", lo=0.0, hi=10.0, unit="m/s")
+        number(per.get("phase_m", 0.0), f"{f}.phase_m", lo=-1e6, hi=1e6, unit="m")
+        _texture(per.get("texture") or {}, f"{f}.texture")
+    for i, per in enumerate(people):
+        for suffix in ("", "_head"):
+            _names([{"name": per["name"] + suffix}], f"people[{i}]", seen)

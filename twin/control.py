@@ -13,7 +13,7 @@ s by L v, so v = -lambda L^+ e decreases ||e||.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -62,10 +62,21 @@ class ControlConfig:
         return asdict(self)
 
 
-def normal_equations(LT: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """H = L^T L (6x6) and g = L^T e (6,), accumulated in float64 from a (6, N) float32 L^T."""
-    H = (LT @ LT.T).astype(np.float64)
-    g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+def normal_equations(LT: np.ndarray, e: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """H = L^T L (6x6) and g = L^T e (6,), accumulated in float64 from a (6, N) float32 L^T.
+
+    With per-row weights ``w`` (N,), the weighted normal equations H = L^T W L, g = L^T W e,
+    W = diag(w) (the step of iteratively re-weighted least squares); ``w=None`` is the unweighted
+    computation above, unchanged.
+    """
+    if w is None:
+        H = (LT @ LT.T).astype(np.float64)
+        g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+        return H, g
+    r = np.sqrt(np.asarray(w, dtype=np.float32))  # rows scaled by sqrt(w): H stays exactly symmetric
+    LTr = LT * r
+    H = (LTr @ LTr.T).astype(np.float64)
+    g = (LTr @ (r * e.astype(np.float32, copy=False))).astype(np.float64)
     return H, g
 
 
@@ -112,6 +123,7 @@ class ControlStep:
     cost: float  # ||e||^2
     cond: float  # cond(L_Theta)
     timings_ms: dict = None  # {'feature_L': pre-blur, s, e, gradients and L_Theta; 'solve': normal equations, solve}
+    extra: dict = field(default_factory=dict)  # method-specific per-step facts (twin.methods); {} here
 
 
 class PhotometricServo:

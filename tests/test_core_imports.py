@@ -3,7 +3,8 @@
 import subprocess
 import sys
 
-CORE = ["twin.camera", "twin.calib", "twin.geometry", "twin.photometric", "twin.control", "twin.analytic"]
+CORE = ["twin.camera", "twin.calib", "twin.geometry", "twin.photometric", "twin.control", "twin.analytic",
+        "twin.methods", "twin.methods.base", "twin.methods.paper"]
 
 
 def test_core_does_not_import_pybullet():

@@ -15,7 +15,7 @@ from twin.methods.base import check_method
 from twin.photometric import METHODS, DHFeature, FeatureConfig, lenses_of
 
 W = 80
-BUILTINS = ("dhpvs", "hpvs-c1", "hpvs-c2")
+BUILTINS = ("dhpvs", "hpvs-c1", "hpvs-c2", "dhpvs-robust")
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +61,7 @@ def test_builtins_registered_in_order_and_valid():
         m = tm.get(name)
         check_method(m)
         assert m.name == name and isinstance(m.summary, str) and m.summary
+    assert not tm.get("dhpvs-robust").needs_ranges
 
 
 def test_paper_methods_keep_photometric_names():
@@ -68,6 +69,7 @@ def test_paper_methods_keep_photometric_names():
     assert METHODS == ("dhpvs", "hpvs-c1", "hpvs-c2")
     for name in METHODS:
         assert tm.get(name).lenses == lenses_of(name)
+    assert tm.get("dhpvs-robust").lenses == (0, 1)
 
 
 def test_unknown_method_lists_the_known_names():
@@ -82,7 +84,7 @@ def test_register_refuses_duplicates_and_non_methods():
     with pytest.raises(ValueError, match="already registered"):
         tm.register(tm.get("dhpvs"))
     with pytest.raises(ValueError, match="already registered"):
-        tm.register(tm.get("hpvs-c1"), replace=True)  # built-ins cannot be replaced
+        tm.register(tm.get("dhpvs-robust"), replace=True)  # built-ins cannot be replaced
     with pytest.raises(TypeError, match="missing"):
         tm.register(object())
 
@@ -102,13 +104,28 @@ def test_register_refuses_duplicates_and_non_methods():
     assert "bad-lenses" not in tm.names()
 
 
+@pytest.mark.parametrize("name, bad", [
+    ("dhpvs-robust", dict(estimator="bisquare")),
+    ("dhpvs-robust", dict(scale_floor_dn=0.0)),
+    ("dhpvs-robust", dict(scale_floor_dn=float("nan"))),
+    ("dhpvs-robust", dict(row_scale="sqrt")),
+], ids=lambda v: v if isinstance(v, str) else ",".join(v))
+def test_bad_options_name_the_field(name, bad):
+    field = next(iter(bad))
+    with pytest.raises(ValueError, match=rf"^{field}: expected .*, got "):
+        tm.make_options(tm.get(name), bad)
+
+
 def test_make_options_unknown_field_and_types():
-    m = tm.get("dhpvs")
+    m = tm.get("dhpvs-robust")
+    with pytest.raises(ValueError, match="unknown field 'c'.*known: estimator, scale_floor_dn, row_scale"):
+        tm.make_options(m, {"c": 4.6851})
     with pytest.raises(ValueError, match="unknown field 'mu'.*known: none"):
-        tm.make_options(m, {"mu": 1})
-    assert tm.make_options(m, None) == m.Options() == tm.make_options(m, {})
+        tm.make_options(tm.get("dhpvs"), {"mu": 1})
+    assert tm.make_options(m, None) == m.Options()
+    assert tm.make_options(m, {"estimator": "huber"}).estimator == "huber"
     with pytest.raises(ValueError, match="expected a mapping"):
-        tm.make_options(m, ["lm"])
+        tm.make_options(m, ["huber"])
 
 
 # --- the paper's methods are unchanged -----------------------------------------------------------
@@ -187,7 +204,7 @@ def test_interaction_matrix_against_finite_differences(world, fd_acquisitions, n
 
     Measured (W=80, 1 px pre-blur, 2 mm / 0.1 deg, rho = 1 m): translations 0.948-0.973 with
     fitted scale 0.36-0.49 (rho = 1 m against a room 1.2-3.4 m away); rotations 0.977-0.984,
-    scale 1.07-1.11.
+    scale 1.07-1.11. Robust rows are weighted (all weights 1 at e = 0; occluded: test_methods_robust).
     """
     rig, acq, T = world
     im, rg = acq(T)

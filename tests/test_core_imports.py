@@ -4,7 +4,8 @@ import subprocess
 import sys
 
 CORE = ["twin.camera", "twin.calib", "twin.geometry", "twin.photometric", "twin.control", "twin.analytic",
-        "twin.methods", "twin.methods.base", "twin.methods.paper", "twin.methods.robust", "twin.methods.depth"]
+        "twin.methods", "twin.methods.base", "twin.methods.paper", "twin.methods.robust", "twin.methods.depth",
+        "twin.methods.pgm"]
 
 
 def test_core_does_not_import_pybullet():

@@ -15,7 +15,7 @@ from twin.methods.base import check_method
 from twin.photometric import METHODS, DHFeature, FeatureConfig, lenses_of
 
 W = 80
-BUILTINS = ("dhpvs", "hpvs-c1", "hpvs-c2", "dhpvs-robust", "dhpvs-depth")
+BUILTINS = ("dhpvs", "hpvs-c1", "hpvs-c2", "dhpvs-robust", "dhpvs-depth", "dhpgm")
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_builtins_registered_in_order_and_valid():
         m = tm.get(name)
         check_method(m)
         assert m.name == name and isinstance(m.summary, str) and m.summary
-    assert tm.get("dhpvs-depth").needs_ranges and not tm.get("dhpvs-robust").needs_ranges
+    assert tm.get("dhpvs-depth").needs_ranges and not tm.get("dhpgm").needs_ranges
 
 
 def test_paper_methods_keep_photometric_names():
@@ -69,7 +69,7 @@ def test_paper_methods_keep_photometric_names():
     assert METHODS == ("dhpvs", "hpvs-c1", "hpvs-c2")
     for name in METHODS:
         assert tm.get(name).lenses == lenses_of(name)
-    assert tm.get("dhpvs-robust").lenses == tm.get("dhpvs-depth").lenses == (0, 1)
+    assert tm.get("dhpgm").lenses == (0, 1)
 
 
 def test_unknown_method_lists_the_known_names():
@@ -84,7 +84,7 @@ def test_register_refuses_duplicates_and_non_methods():
     with pytest.raises(ValueError, match="already registered"):
         tm.register(tm.get("dhpvs"))
     with pytest.raises(ValueError, match="already registered"):
-        tm.register(tm.get("dhpvs-depth"), replace=True)  # built-ins cannot be replaced
+        tm.register(tm.get("dhpgm"), replace=True)  # built-ins cannot be replaced
     with pytest.raises(TypeError, match="missing"):
         tm.register(object())
 
@@ -109,6 +109,11 @@ def test_register_refuses_duplicates_and_non_methods():
     ("dhpvs-robust", dict(scale_floor_dn=0.0)),
     ("dhpvs-robust", dict(scale_floor_dn=float("nan"))),
     ("dhpvs-robust", dict(row_scale="sqrt")),
+    ("dhpgm", dict(lambda_start_px=0.5, lambda_min_px=1.0)),
+    ("dhpgm", dict(lambda_min_px=-1.0)),
+    ("dhpgm", dict(shrink=1.0)),
+    ("dhpgm", dict(switch_rel=float("inf"))),
+    ("dhpgm", dict(kernel_cut=True)),
 ], ids=lambda v: v if isinstance(v, str) else ",".join(v))
 def test_bad_options_name_the_field(name, bad):
     field = next(iter(bad))
@@ -202,9 +207,10 @@ def test_flat_images_are_degenerate(world, name):
 def test_interaction_matrix_against_finite_differences(world, fd_acquisitions, name):
     """Per rig axis k: the k-th row of L^T (at the desired pose, e = 0) against (s(+h) - s(-h)) / 2h.
 
-    Measured (W=80, 1 px pre-blur, 2 mm / 0.1 deg): rho = 1 m methods (dhpvs, hpvs-c*, robust)
-    translations 0.948-0.973 with fitted scale 0.36-0.49 (rho = 1 m against a room 1.2-3.4 m
-    away); rotations 0.977-0.984, scale 1.07-1.11; dhpvs-depth all axes 0.984-0.993, scale
+    Measured (W=80, 1 px pre-blur, 2 mm / 0.1 deg): rho = 1 m methods (dhpvs, hpvs-c*, robust,
+    dhpgm) translations 0.948-0.973 with fitted scale 0.36-0.49 (rho = 1 m against a room 1.2-3.4 m
+    away); rotations 0.977-0.984, scale 1.07-1.11 (dhpgm 0.992-0.997, scale 1.005-1.019: its wide
+    kernel undoes the 7-tap filter's loss at fine scales); dhpvs-depth all axes 0.984-0.993, scale
     1.06-1.11. Robust rows are weighted (all weights 1 at e = 0; occluded: test_methods_robust).
     """
     rig, acq, T = world

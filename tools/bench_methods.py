@@ -1,0 +1,80 @@
+"""Control-law cost of every registered method at one width (ms per step, median over repeats).
+
+    OPENBLAS_NUM_THREADS=1 python tools/bench_methods.py [--width 200] [--repeats 200] [--cv2-threads N]
+
+The control-law time is step()'s timings_ms['feature_L'] + ['solve'] (pre-blur, s, e, L, weights,
+normal equations, solve) on a fixed analytic-world acquisition 0.1 m / 3 deg from the desired
+pose. dhpgm is timed at every lambda_g level of its schedule. Prints one line per method and
+the ratio to dhpvs (medians of the totals); numbers go to docs/methods.md by hand (no file is written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+import numpy as np
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--width", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=200, help="rounds; each steps every method once")
+    ap.add_argument("--cv2-threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's own)")
+    a = ap.parse_args(argv)
+
+    import cv2
+
+    import twin.methods as tm
+    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.calib import load_rig
+    from twin.control import ControlConfig
+    from twin.geometry import make_pose, pose_from_tu
+    from twin.methods.pgm import PGMOptions
+    from twin.photometric import FeatureConfig
+
+    if a.cv2_threads is not None:
+        cv2.setNumThreads(a.cv2_threads)
+    rig = load_rig(width=a.width)
+    world = AnalyticBoxWorld(seed=1)
+    T_des = make_pose(t=[0.3, 0.2, 1.3])
+
+    def acq(T):
+        lens = world.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
+        return [x.image for x in lens], [x.range_m for x in lens]
+
+    im_d, r_d = acq(T_des)
+    im, rng = acq(T_des @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))
+    cases = []
+    for name in tm.names():
+        if name == "dhpgm":
+            for lam in PGMOptions().levels():
+                cases.append((f"dhpgm (lambda_g {lam:g} px)", name, {"lambda_start_px": lam, "lambda_min_px": min(lam, 1.0)}))
+        else:
+            cases.append((name, name, None))
+    servos, ranges = {}, {}
+    for label, name, opts in cases:
+        m = tm.get(name)
+        servos[label] = m.build(rig.cameras, rig.T_flange_camera, im_d, FeatureConfig(), ControlConfig(), opts, r_d)
+        ranges[label] = rng if m.needs_ranges else None  # as the loop passes them
+    times = {label: [] for label in servos}
+    for label, sv in servos.items():
+        sv.step(im, ranges[label])  # warm-up (buffers, desired mixtures)
+    # Interleaved: every method steps once per round, so all see the same machine load.
+    for _ in range(a.repeats):
+        for label, sv in servos.items():
+            st = sv.step(im, ranges[label])
+            times[label].append((st.timings_ms["feature_L"], st.timings_ms["solve"]))
+            if hasattr(sv, "reset"):
+                sv.reset()  # keep dhpgm at the level under test
+    base = float(np.median(np.sum(times["dhpvs"], axis=1)))
+    print(f"width {a.width}, cv2 threads {cv2.getNumThreads()}, OPENBLAS_NUM_THREADS "
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, {a.repeats} interleaved steps per method")
+    for label, ts in times.items():
+        f, s = np.median(np.asarray(ts), axis=0)
+        tot = float(np.median(np.sum(ts, axis=1)))
+        print(f"{label:28s} feature_L {f:6.2f}  solve {s:5.2f}  total {tot:6.2f} ms  x{tot / base:.2f}")
+
+
+if __name__ == "__main__":
+    main()

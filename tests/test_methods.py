@@ -170,6 +170,19 @@ def test_normal_equations_weights_hook():
     assert np.array_equal(Hw, Hw.T)
 
 
+def test_row_scale_hook_of_the_feature(world):
+    """DHFeature.interaction_T(row_scale=r) = diag(r) L, for the constant and the range-map rows."""
+    rig, acq, T = world
+    im, rg = acq(T)
+    feat = DHFeature(rig.cameras, rig.T_flange_camera, FeatureConfig(), "dhpvs")
+    pre = feat.preprocess(im)
+    r = np.random.default_rng(3).uniform(0, 1, feat.n_pixels).astype(np.float32)
+    for ranges in (None, rg):
+        LT = feat.interaction_T(pre, ranges)
+        np.testing.assert_allclose(feat.interaction_T(pre, ranges, row_scale=r), LT * r, rtol=1e-5,
+                                   atol=1e-5 * np.abs(LT).max())
+
+
 # --- protocol sweep over every registered method ---------------------------------------------------
 
 

@@ -119,3 +119,21 @@ def test_huber_and_visp_row_scale_also_remove_the_bias(world):
     for options, bound_mm in ((dict(estimator="huber"), 1.0), (dict(row_scale="w"), 0.1)):
         te, re, _ = run(world, "dhpvs-robust", T0, options, iters=60)
         assert te < bound_mm and re < 0.05, (options, te, re)
+
+
+@pytest.mark.parametrize("row_scale", ["sqrt_w", "w"])
+def test_step_solves_the_weighted_normal_equations(world, row_scale):
+    """v_rig = -lambda (L^T W L)^-1 L^T W e with W = diag(linearize().weights): w for 'sqrt_w'
+    (IRLS), w^2 for 'w' (ViSP / libPeR)."""
+    rig, acq, T_des = world
+    servo = tm.get("dhpvs-robust").build(rig.cameras, rig.T_flange_camera, acq(T_des), FeatureConfig(),
+                                         ControlConfig(gain=0.5), {"row_scale": row_scale})
+    im = occlude(acq(T_des @ pose_from_tu([0.03, -0.02, 0.02], [1.0, -0.5, 1.0])))
+    lin = servo.linearize(im)
+    e = lin.s - servo.s_star
+    w_est = m_weights(e, "tukey", mad_scale(e, 1.0))
+    np.testing.assert_allclose(lin.weights, w_est if row_scale == "sqrt_w" else w_est**2, rtol=1e-5, atol=1e-7)
+    L = lin.LT.T.astype(np.float64)
+    w = lin.weights.astype(np.float64)
+    v_ref = -0.5 * np.linalg.solve(L.T @ (w[:, None] * L), L.T @ (w * e))
+    np.testing.assert_allclose(servo.step(im).v_rig, v_ref, rtol=1e-3, atol=1e-6 * np.abs(v_ref).max())

@@ -1,11 +1,14 @@
 """Control-law cost of every registered method at one width (ms per step, median over repeats).
 
     OPENBLAS_NUM_THREADS=1 python tools/bench_methods.py [--width 200] [--repeats 200] [--cv2-threads N]
+        [--run 60]
 
 The control-law time is step()'s timings_ms['feature_L'] + ['solve'] (pre-blur, s, e, L, weights,
 normal equations, solve) on a fixed analytic-world acquisition 0.1 m / 3 deg from the desired
 pose. dhpgm is timed at every lambda_g level of its schedule. Prints one line per method and
 the ratio to dhpvs (medians of the totals); numbers go to docs/methods.md by hand (no file is written).
+With --run N, also the mean control-law time per step over an N-iteration closed-loop run of each
+method from a d1-size start (0.25 m / ~10 deg; dhpgm then spends its iterations across its levels).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ def main(argv=None) -> None:
     ap.add_argument("--width", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=200, help="rounds; each steps every method once")
     ap.add_argument("--cv2-threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's own)")
+    ap.add_argument("--run", type=int, default=0, help="also time N-iteration closed-loop runs (0 = off)")
     a = ap.parse_args(argv)
 
     import cv2
@@ -29,7 +33,7 @@ def main(argv=None) -> None:
     from twin.analytic import AnalyticBoxWorld, lens_poses
     from twin.calib import load_rig
     from twin.control import ControlConfig
-    from twin.geometry import make_pose, pose_from_tu
+    from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
     from twin.methods.pgm import PGMOptions
     from twin.photometric import FeatureConfig
 
@@ -74,6 +78,23 @@ def main(argv=None) -> None:
         f, s = np.median(np.asarray(ts), axis=0)
         tot = float(np.median(np.sum(ts, axis=1)))
         print(f"{label:28s} feature_L {f:6.2f}  solve {s:5.2f}  total {tot:6.2f} ms  x{tot / base:.2f}")
+    if a.run:
+        print(f"closed-loop runs, {a.run} iterations from a d1-size start: mean control-law ms per step")
+        T0 = T_des @ pose_from_tu([0.25, -0.2, 0.15], [6.0, -5.0, 7.0])
+        base = None
+        for name in tm.names():
+            m = tm.get(name)
+            sv = m.build(rig.cameras, rig.T_flange_camera, im_d, FeatureConfig(), ControlConfig(gain=0.7), None, r_d)
+            T, ms = T0, []
+            for _ in range(a.run):
+                im_k, r_k = acq(T)
+                st = sv.step(im_k, r_k if m.needs_ranges else None)
+                ms.append(st.timings_ms["feature_L"] + st.timings_ms["solve"])
+                T = T @ se3_exp(st.v_rig)
+            base = float(np.mean(ms)) if base is None else base
+            te, re = pose_error(T, T_des)
+            print(f"{name:28s} {np.mean(ms):6.2f} ms  x{np.mean(ms) / base:.2f}   final {1e3 * np.linalg.norm(te):.3f} mm "
+                  f"{np.linalg.norm(re):.4f} deg" + (f", lambda_g {st.extra['lambda_g_px']:g} px" if "lambda_g_px" in st.extra else ""))
 
 
 if __name__ == "__main__":

@@ -123,17 +123,22 @@ class LensFeature:
         """The lens's part of s (eq. 7) from a preprocessed image."""
         return image.reshape(-1)[self.flat_index]
 
-    def interaction_T(self, image: np.ndarray, range_m=None, out=None) -> np.ndarray:
+    def interaction_T(self, image: np.ndarray, range_m=None, out=None, row_scale=None) -> np.ndarray:
         """(6, N) transposed rows of L_Ici @ ^{ci}V_Theta (eqs. 12-18) at a preprocessed image.
 
         Args:
             image: preprocessed float32 image.
             range_m: optional (H, W) range map (m); default the constant config.rho_m.
             out: optional (6, N) float32 buffer to write into.
+            row_scale: optional (N,) factors on the rows (e.g. robust weights), applied to the
+                gradients so that scaled rows cost no extra pass over L.
         """
         gu, gv = image_gradients(image)
         gu = gu.reshape(-1)[self.flat_index]
         gv = gv.reshape(-1)[self.flat_index]
+        if row_scale is not None:
+            gu = gu * row_scale
+            gv = gv * row_scale
         if range_m is None:
             Au, Av = self._A_const
         else:
@@ -173,14 +178,16 @@ class DHFeature:
         """s (eq. 7): stacked masked intensities of the used lenses, c1 first."""
         return np.concatenate([lf.intensities(img) for lf, img in zip(self.lenses, pre)])
 
-    def interaction_T(self, pre, ranges=None, out=None) -> np.ndarray:
+    def interaction_T(self, pre, ranges=None, out=None, row_scale=None) -> np.ndarray:
         """L_Theta transposed, (6, N) float32 (eq. 19); ``ranges`` is None or the full
-        (c1, c2) pair of range maps; ``out`` an optional (6, N) float32 buffer."""
+        (c1, c2) pair of range maps; ``out`` an optional (6, N) float32 buffer; ``row_scale``
+        optional (N,) factors on the rows (see LensFeature.interaction_T)."""
         rs = [None] * len(self.lenses) if ranges is None else [ranges[i] for i in self.used]
         if out is None:
             out = np.empty((6, self.n_pixels), np.float32)
         i = 0
         for lf, img, r in zip(self.lenses, pre, rs):
-            lf.interaction_T(img, r, out=out[:, i : i + lf.n_pixels])
-            i += lf.n_pixels
+            n = lf.n_pixels
+            lf.interaction_T(img, r, out=out[:, i : i + n], row_scale=None if row_scale is None else row_scale[i : i + n])
+            i += n
         return out

@@ -41,15 +41,20 @@ MAD_TO_SIGMA = 1.4826
 ROW_SCALES = ("sqrt_w", "w")
 
 
-def median(a: np.ndarray) -> float:
+def median(a: np.ndarray, overwrite: bool = False) -> float:
     """The median (mean of the two middle values for even sizes, as numpy.median) by one
-    partition: the lower middle value is the largest element below the upper one."""
+    partition: the lower middle value is the largest element below the upper one. With
+    ``overwrite`` the array is partitioned in place (no copy)."""
     a = np.asarray(a)
     n = a.size
     if n == 0:
         raise ValueError("median of an empty array")
     k = n // 2
-    p = np.partition(a, k)
+    if overwrite:
+        a.partition(k)
+        p = a
+    else:
+        p = np.partition(a, k)
     if n % 2:
         return float(p[k])
     return 0.5 * (float(p[:k].max()) + float(p[k]))
@@ -59,7 +64,7 @@ def mad_scale(r: np.ndarray, floor: float) -> float:
     """sigma = max(1.4826 median|r - median(r)|, floor)."""
     d = np.subtract(r, np.asarray(median(r), dtype=np.asarray(r).dtype))
     np.abs(d, out=d)
-    return max(MAD_TO_SIGMA * median(d), float(floor))
+    return max(MAD_TO_SIGMA * median(d, overwrite=True), float(floor))
 
 
 def m_weights(r: np.ndarray, estimator: str, sigma: float) -> np.ndarray:
@@ -130,12 +135,14 @@ class RobustServo:
             r *= r
         return r, sigma
 
-    def _L(self, pre, ranges, out=None):
+    def _scaled_L(self, pre, ranges, r):
+        """diag(r) L at the ControlConfig's L_at, in the servo's buffer (r folded into the
+        gradients; the cached desired L is scaled by one pass)."""
         if self.control.L_at == "desired":
-            return self._LT_star
+            return np.multiply(self._LT_star, r, out=self._LT_buf)
         if self.control.L_at == "mean":
             pre = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
-        return self.feature.interaction_T(pre, ranges, out=out)
+        return self.feature.interaction_T(pre, ranges, out=self._LT_buf, row_scale=r)
 
     def linearize(self, images, ranges=None) -> Linearization:
         pre = self.feature.preprocess(images)
@@ -152,15 +159,13 @@ class RobustServo:
         t0 = time.perf_counter()
         pre = self.feature.preprocess(images)
         e = self.feature.features(pre) - self.s_star
-        LT = self._L(pre, ranges, out=self._LT_buf)
-        t1 = time.perf_counter()
-        r, sigma = self.row_scales(e)
-        er = r * e
+        r, sigma = self.row_scales(e)  # the weights depend on e only: known before L
         w_sum = float(np.dot(r, r))
         if not w_sum > 0:
             raise DegenerateInteraction("every row has zero robust weight")
-        # rows scaled into the servo's buffer (in place, or from the cached desired L)
-        LTr = np.multiply(LT, r, out=self._LT_buf)
+        LTr = self._scaled_L(pre, ranges, r)
+        t1 = time.perf_counter()
+        er = r * e
         H, g = normal_equations(LTr, er)
         extra = {"scale_dn": sigma, "weight_mean": w_sum / e.size, "weighted_cost": float(np.dot(er, er))}
         return solve_step(H, g, e, self.control, w_sum, t0, t1, extra)

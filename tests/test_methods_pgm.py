@@ -167,3 +167,22 @@ def test_dhpgm_converges(disp):
     te, re = pose_error(T, T_des)
     assert np.linalg.norm(te) < 1e-4 and np.linalg.norm(re) < 0.01
     assert st.extra["lambda_g_px"] == 1.0
+
+
+@pytest.mark.parametrize("L_at", ["desired", "mean"])
+def test_dhpgm_L_at_desired_and_mean(L_at):
+    """L_G at the desired images (cached per level) or at the mean images also converges."""
+    rig = load_rig(width=64)
+    box = AnalyticBoxWorld(seed=1)
+    T_des = make_pose(t=[0.3, 0.2, 1.3])
+
+    def acq(T):
+        return [a.image for a in box.render(rig.cameras, lens_poses(T, rig.T_flange_camera))]
+
+    sv = tm.get("dhpgm").build(rig.cameras, rig.T_flange_camera, acq(T_des), FeatureConfig(),
+                               ControlConfig(gain=0.7, L_at=L_at))
+    T = T_des @ pose_from_tu([0.1, -0.08, 0.06], [3.0, -2.0, 3.0])
+    for _ in range(50):
+        T = T @ se3_exp(sv.step(acq(T)).v_rig)
+    te, re = pose_error(T, T_des)
+    assert np.linalg.norm(te) < 1e-3 and np.linalg.norm(re) < 0.05

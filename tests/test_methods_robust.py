@@ -137,3 +137,16 @@ def test_step_solves_the_weighted_normal_equations(world, row_scale):
     w = lin.weights.astype(np.float64)
     v_ref = -0.5 * np.linalg.solve(L.T @ (w[:, None] * L), L.T @ (w * e))
     np.testing.assert_allclose(servo.step(im).v_rig, v_ref, rtol=1e-3, atol=1e-6 * np.abs(v_ref).max())
+
+
+@pytest.mark.parametrize("L_at", ["desired", "mean"])
+def test_robust_L_at_desired_and_mean_with_occluder(world, L_at):
+    T0 = world[2] @ pose_from_tu([0.1, -0.08, 0.06], [3.0, -2.0, 3.0])
+    rig, acq, T_des = world
+    servo = tm.get("dhpvs-robust").build(rig.cameras, rig.T_flange_camera, acq(T_des), FeatureConfig(blur_sigma_px=0.0),
+                                         ControlConfig(gain=0.7, L_at=L_at))
+    T = T0
+    for _ in range(50):
+        T = T @ se3_exp(servo.step(occlude(acq(T))).v_rig)
+    te, re = pose_error(T, T_des)
+    assert np.linalg.norm(te) < 1e-4 and np.linalg.norm(re) < 0.01

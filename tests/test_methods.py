@@ -117,15 +117,15 @@ def test_register_refuses_duplicates_and_non_methods():
 ], ids=lambda v: v if isinstance(v, str) else ",".join(v))
 def test_bad_options_name_the_field(name, bad):
     field = next(iter(bad))
-    with pytest.raises(ValueError, match=rf"^{field}: expected .*, got "):
+    with pytest.raises(ValueError, match=rf"field 'options\.{field}': expected .*, got "):
         tm.make_options(tm.get(name), bad)
 
 
 def test_make_options_unknown_field_and_types():
     m = tm.get("dhpvs-robust")
-    with pytest.raises(ValueError, match="unknown field 'c'.*known: estimator, scale_floor_dn, row_scale"):
+    with pytest.raises(ValueError, match=r"'options\.c': expected one of the fields estimator, scale_floor_dn, row_scale"):
         tm.make_options(m, {"c": 4.6851})
-    with pytest.raises(ValueError, match="unknown field 'mu'.*known: none"):
+    with pytest.raises(ValueError, match=r"'options\.mu': expected no field here"):
         tm.make_options(tm.get("dhpvs"), {"mu": 1})
     assert tm.make_options(m, None) == m.Options()
     assert tm.make_options(m, {"estimator": "huber"}).estimator == "huber"

@@ -54,7 +54,7 @@ def test_example_plugin_is_discovered_lazily_and_servoes(plugins):
     m = tm.get("dhpvs-lm")
     assert len(calls) == 1  # discovered once
     assert m.lenses == (0, 1) and m.Options().mu == 0.01
-    with pytest.raises(ValueError, match="^mu: expected"):
+    with pytest.raises(ValueError, match="field 'options': mu: expected"):
         tm.make_options(m, {"mu": 0})
 
     rig = load_rig(width=64)

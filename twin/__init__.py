@@ -4,7 +4,7 @@ The package is built in floors; a module imports only from its own floor or the 
 (``tests/test_layers.py`` walks every import and fails on an upward one or on a circle):
 
     base   geometry, camera, timing, validate, yamlio, fmt, records, rundir   (numpy, scipy, OpenCV, YAML)
-    core   calib, photometric, control, realism, metrics, analytic            (no PyBullet)
+    core   calib, photometric, control, realism, metrics, analytic, methods   (no PyBullet)
     world  twin.world.*: the PyBullet client, scenes, robot, renderers
     plants plants, safety                                                     (no PyBullet)
     loop   servo
@@ -21,7 +21,8 @@ __version__ = "0.1.0"
 LAYERS = (
     ("base", ("twin.geometry", "twin.camera", "twin.timing", "twin.validate", "twin.yamlio", "twin.fmt",
               "twin.records", "twin.rundir")),
-    ("core", ("twin.calib", "twin.photometric", "twin.control", "twin.realism", "twin.metrics", "twin.analytic")),
+    ("core", ("twin.calib", "twin.photometric", "twin.control", "twin.realism", "twin.metrics", "twin.analytic",
+              "twin.methods")),
     ("world", ("twin.world",)),
     ("plants", ("twin.plants", "twin.safety")),
     ("loop", ("twin.servo",)),

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.photometric import METHODS
-from twin.runfile import SCENES, RunFileError, RunSpec, parse_methods, parse_run
+from twin.runfile import SCENES, RunFileError, RunSpec, parse_method_options, parse_methods, parse_run
 from twin.validate import FieldError, InputError, choice, from_mapping, keys, located, number, text, vector
 from twin.yamlio import read_yaml
 
@@ -110,6 +110,7 @@ class CampaignSpec:
     methods: tuple
     run: dict  # base run settings (camera, feature, control, loop, render, safety, sensor, calib)
     title: str = ""
+    method_options: dict = field(default_factory=dict)  # method -> its options (plain data, as in the file)
     paper: dict = field(default_factory=dict)  # method -> d_k -> {cs, tl, ta, cn} as printed in Table I
     source: str = ""
 
@@ -122,6 +123,7 @@ class CampaignSpec:
             "difficulties": {d.name: {"t_range_m": list(d.t_range_m), "r_range_deg": list(d.r_range_deg)}
                              for d in self.difficulties},
             "methods": list(self.methods), "run": self.run, "paper": self.paper,
+            **({"method_options": self.method_options} if self.method_options else {}),
         }
 
 
@@ -129,7 +131,7 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
     """Validate a campaign document (already YAML-loaded); errors name the file and the field."""
     try:
         keys(doc, "", ("campaign", "scene", "n_poses", "seed", "difficulties"), ("title", "poses", "methods", "run",
-                                                                                  "paper"))
+                                                                                  "paper", "method_options"))
         name = text(doc["campaign"], "campaign", max_len=48, allow_empty=False)
         if name.startswith(".") or not all(c.isalnum() or c in "._-" for c in name):
             raise FieldError("campaign", "a name of letters, digits, '.', '_' and '-' (it names the runs)", name)
@@ -163,8 +165,11 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
         raise located(CampaignError, path, exc.field, exc.detail) from None
     poses = from_mapping(PoseSampling, doc.get("poses"), source=path, section="poses", error=CampaignError)
     methods = parse_methods(path, doc, error=CampaignError)
+    parse_method_options(path, doc, methods, error=CampaignError)
+    method_options = json.loads(json.dumps(doc.get("method_options") or {}))
     spec = CampaignSpec(name=name, title=title, scene=sc["name"], scene_seed=scene_seed, n_poses=n_poses, seed=seed,
-                        poses=poses, difficulties=tuple(diffs), methods=methods, run=run, paper=paper, source=str(path))
+                        poses=poses, difficulties=tuple(diffs), methods=methods, run=run, paper=paper, source=str(path),
+                        method_options=method_options)
     run_spec(spec, (0.0,) * 6, (0.0,) * 6, "check")  # validates the run settings now
     return spec
 
@@ -192,6 +197,7 @@ def run_spec(spec: CampaignSpec, desired, displacement, run_id: str, width: int 
         "plant": {"kind": "free", "desired_pose": {"t_m": list(desired[:3]), "thetau_deg": list(desired[3:])}},
         "displacement": {"t_m": list(displacement[:3]), "thetau_deg": list(displacement[3:])},
         "methods": list(spec.methods),
+        "method_options": spec.method_options,
         "camera": cam,
         "seed": spec.seed,
     }

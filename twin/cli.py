@@ -24,8 +24,7 @@ LAZY = {
     "plan-desired": "twin.apps.plan_desired:plan_desired_command",
 }
 
-from twin.apps.cliutil import Finite, fail, input_errors  # noqa: E402
-from twin.photometric import METHODS as METHOD_NAMES  # noqa: E402
+from twin.apps.cliutil import Finite, MethodName, fail, input_errors  # noqa: E402
 from twin.realism import PRESETS  # noqa: E402
 from twin.runfile import SCENES, WIDTH_RANGE  # noqa: E402
 from twin.world.settings import RENDERERS  # noqa: E402
@@ -46,13 +45,22 @@ class LazyGroup(click.Group):
             return getattr(__import__(mod, fromlist=[attr]), attr)
         return super().get_command(ctx, name)
 
-    def main(self, *args, **kwargs):
-        kwargs.setdefault("standalone_mode", True)
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """Click's main, with every usage error (a bad flag or value) as one line and exit code 2."""
         try:
-            return super().main(*args, **kwargs)
-        except KeyboardInterrupt:  # pragma: no cover - outside a run's signal handling
+            rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
+                              **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.UsageError as exc:
+            cmd = exc.ctx.command_path if exc.ctx is not None else "twin"
+            fail(f"{cmd}: {exc.format_message()}")
+        except click.ClickException as exc:
+            fail(exc.format_message())
+        except (KeyboardInterrupt, click.Abort):
             click.echo("twin: interrupted", err=True)
             sys.exit(130)
+        sys.exit(rv if isinstance(rv, int) else 0)
 
 
 @click.group(cls=LazyGroup)
@@ -63,7 +71,8 @@ def cli():
 
 @cli.command()
 @click.argument("which")
-@click.option("--method", default="all", type=click.Choice([*METHOD_NAMES, "all"]), show_default=True)
+@click.option("--method", default="all", type=MethodName(extra=("all",)), show_default=True,
+              help="a registered method, or 'all': the run file's methods")
 @click.option("--width", type=WIDTH, default=None, help="px per lens (default: the run file's)")
 @click.option("--max-iter", type=ITERATIONS, default=None, help="iteration budget (default: the run file's)")
 @click.option("--out", default="out/replay", show_default=True, type=click.Path(file_okay=False))
@@ -97,7 +106,7 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
 @click.option("--desired-pose", nargs=6, type=Finite(), default=None,
               help="x y z (m) rx ry rz (deg): T_world_rig* for --plant free; default: the rig pose of the arm's "
                    "'ready' configuration on the scene's mount, or the centre of the scene's first free box")
-@click.option("--method", default="dhpvs", type=click.Choice(METHOD_NAMES), show_default=True)
+@click.option("--method", default="dhpvs", type=MethodName(), show_default=True)
 @click.option("--width", type=WIDTH, default=160, show_default=True)
 @click.option("--max-iter", type=ITERATIONS, default=None)
 @click.option("--gain", type=Finite(0.0, 1e4, lo_open=True), default=None, help="lambda (1/s)")

@@ -32,8 +32,8 @@ PLANTS = ("arm", "free")
 ARM_MODES = ("physics", "kinematic")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
 #: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
-SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "camera", "feature", "control",
-            "loop", "render", "safety", "sensor", "events", "seed", "paper")
+SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "method_options", "camera", "feature",
+            "control", "loop", "render", "safety", "sensor", "events", "seed", "paper")
 #: Keys of the render section: the renderer settings, then the scene light overrides.
 RENDER_KEYS = tuple(f.name for f in dataclasses.fields(RenderSettings) if f.name != "light") + tuple(
     LightOverrides.FILE_KEYS)
@@ -164,6 +164,8 @@ class RunSpec:
         title: free text.
         scene, plant, camera: see :class:`SceneSpec`, :class:`PlantSpec`, :class:`CameraSpec`.
         methods: the servo methods to run (names of the method registry).
+        method_options: {method: its Options} (every method of ``methods``; defaults where the file
+            gives none).
         feature, control, loop, render, safety, sensor: the configuration of each floor (render's
             light is None: the scene's, with ``scene.light`` over it; safety's cell box None: the
             scene's).
@@ -189,6 +191,7 @@ class RunSpec:
     events: tuple = ()
     seed: int = 0
     paper: dict = field(default_factory=dict)
+    method_options: dict = field(default_factory=dict)
     source: str = ""
 
     @property
@@ -214,6 +217,7 @@ class RunSpec:
             "experiment": self.experiment, "title": self.title,
             "scene": {"name": self.scene.name, "seed": self.scene.seed},
             "plant": plant, "displacement": self.displacement.to_doc(), "methods": list(self.methods),
+            "method_options": {m: dataclasses.asdict(o) for m, o in self.method_options.items()},
             "camera": camera, "feature": dataclasses.asdict(self.feature), "control": dataclasses.asdict(self.control),
             "loop": dataclasses.asdict(self.loop), "render": render,
             "safety": {k: v for k, v in safety.items() if v is not None}, "sensor": sensor,
@@ -242,20 +246,51 @@ class RunSpec:
 
 
 # ---------------------------------------------------------------------------------- parsing
-def parse_methods(path, doc: dict, error: type[Exception] = RunFileError, known=METHODS) -> tuple:
-    """The document's ``methods``: a name or a non-empty list of distinct known names (default all)."""
-    methods = doc.get("methods", list(known))
+def known_methods() -> tuple:
+    """Every method a run may name: the registry's (built-ins and plug-ins)."""
+    from twin import methods
+
+    return methods.names()
+
+
+def parse_methods(path, doc: dict, error: type[Exception] = RunFileError, known=None) -> tuple:
+    """The document's ``methods``: a name or a non-empty list of distinct registered names (default:
+    the paper's three)."""
+    known = known_methods() if known is None else known
+    methods = doc.get("methods", list(METHODS))
     if isinstance(methods, str):
         methods = [methods]
     try:
         methods = sequence(methods, "methods", min_len=1, max_len=32)
         for i, m in enumerate(methods):
+            if m not in known:
+                from twin import methods as registry
+
+                if isinstance(m, str) and m in registry.plugin_errors():
+                    raise FieldError(f"methods[{i}]", f"a working method: {registry.plugin_errors()[m]}")
             choice(m, f"methods[{i}]", known)
         if len(set(methods)) != len(methods):
             raise FieldError("methods", "distinct method names", methods)
     except FieldError as exc:
         raise located(error, path, exc.field, exc.detail) from None
     return tuple(methods)
+
+
+def parse_method_options(path, doc: dict, methods: tuple, error: type[Exception] = RunFileError,
+                         section: str = "method_options") -> dict:
+    """``method_options``: {method name: its options mapping}, each checked by the method's Options
+    (:func:`twin.methods.make_options`); returns {name: Options instance} for the named methods."""
+    from twin import methods as registry
+
+    try:
+        d = mapping(doc.get("method_options"), section)
+        for k in d:
+            if k not in methods:
+                raise FieldError(f"{section}.{k[:40]}", f"options of a method the run names ({', '.join(methods)})")
+    except FieldError as exc:
+        raise located(error, path, exc.field, exc.detail) from None
+    return {m: registry.make_options(registry.get(m), d.get(m), source=path, section=f"{section}.{m}", error=error)
+            for m in methods}
 
 
 def _paper(path, doc) -> dict:
@@ -318,12 +353,13 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         raise located(err, path, join("sensor", exc.field), exc.detail) from None
     events = tuple(from_mapping(SceneEvent, ev, source=path, section=f"events[{i}]", error=err)
                    for i, ev in enumerate(events_doc))
+    methods = parse_methods(path, doc)
     return RunSpec(
-        experiment=exp, title=title, displacement=section("displacement", Displacement), scene=scene, plant=plant, methods=parse_methods(path, doc), camera=section("camera", CameraSpec),
+        experiment=exp, title=title, displacement=section("displacement", Displacement), scene=scene, plant=plant, methods=methods, camera=section("camera", CameraSpec),
         feature=section("feature", FeatureConfig), control=section("control", ControlConfig),
         loop=section("loop", LoopConfig), render=render_settings, safety=section("safety", SafetyConfig),
         sensor=dataclasses.replace(sensor, seed=seed), events=events, seed=seed, paper=paper,
-        source=str(path))
+        method_options=parse_method_options(path, doc, methods), source=str(path))
 
 
 def load_run(path) -> RunSpec:

@@ -25,7 +25,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from twin.control import DegenerateInteraction, PhotometricServo
+from twin.control import DegenerateInteraction
 from twin.metrics import converged as cs_criterion
 from twin.records import OUTCOMES, PoseError, RunInfo, RunResult, StepRecord  # noqa: F401 - the loop's records
 from twin.validate import number, optional_number
@@ -176,12 +176,13 @@ class _Stall:
 def run_loop(
     acquire: Callable[[int, float], list],
     plant: Plant,
-    servo: PhotometricServo,
+    servo,
     T_world_desired: np.ndarray,
     config: LoopConfig,
     sinks=(),
     info: RunInfo | None = None,
     stop: StopFlag | None = None,
+    needs_ranges: bool = False,
 ) -> RunResult:
     """Run the closed loop until an outcome is reached.
 
@@ -191,13 +192,13 @@ def run_loop(
         plant: moves the rig (``step(v_rig, dt, iteration)`` returns an object with
             ``T_world_rig``, ``violation`` (a :class:`twin.records.Violation` or None), ``q`` and
             ``margins``).
-        servo: the control law with its desired acquisition: ``servo.step(images, ranges)`` (ranges:
-            the acquisition's range maps when ``servo.needs_ranges``, else None).
+        servo: the control law with its desired acquisition: ``servo.step(images, ranges)``.
         T_world_desired: desired rig pose (for the pose-error metrics only: the law never sees it).
         config: :class:`LoopConfig`.
         sinks: objects with on_start / on_step / on_end.
         info: passed to ``on_start``.
         stop: a :class:`StopFlag`, checked every iteration.
+        needs_ranges: hand the servo the acquisition's range maps (else None).
     """
     stop = stop or StopFlag()
     if info is not None:
@@ -211,7 +212,6 @@ def run_loop(
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
-    needs_ranges = bool(getattr(servo, "needs_ranges", False))
     try:
         for it in range(config.max_iterations):
             if stop.is_set():

@@ -306,7 +306,8 @@ def from_mapping(cls, data, *, source="<input>", section: str = "", error: type[
         for k, v in d.items():
             name = aliases.get(k, k)
             if name not in names or (k not in aliases and k in aliases.values()):
-                raise FieldError(join(section, k), f"one of the fields {', '.join(allowed)} (unknown field)")
+                raise FieldError(join(section, k), f"one of the fields {', '.join(allowed)} (unknown field)" if allowed
+                                 else "no field here (unknown field)")
             kw[name] = coerce(v, hints[name], join(section, k), source, error)
         obj = dataclasses.replace(base, **kw) if base is not None else cls(**kw)
     except FieldError as exc:
@@ -318,5 +319,6 @@ def from_mapping(cls, data, *, source="<input>", section: str = "", error: type[
     except (TypeError, ValueError) as exc:
         if isinstance(exc, InputError):
             raise
-        raise located(error, source, section, show(str(exc), 200)) from None
+        msg = " ".join(str(exc).split())
+        raise located(error, source, section, msg if len(msg) <= 200 else msg[:199] + "…") from None
     return obj

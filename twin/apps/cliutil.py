@@ -41,3 +41,28 @@ def input_errors() -> tuple:
     from twin.validate import InputError
 
     return (InputError, FileNotFoundError)
+
+
+class MethodName(click.ParamType):
+    """A name of the method registry (built-ins and plug-ins, looked up when the flag is read);
+    ``extra`` names accepted besides (e.g. 'all')."""
+
+    name = "method"
+
+    def __init__(self, extra=()):
+        self.extra = tuple(extra)
+
+    def convert(self, value, param, ctx):
+        from twin import methods
+
+        known = methods.names()
+        if value in known or value in self.extra:
+            return value
+        broken = methods.plugin_errors().get(value)
+        self.fail(broken or f"expected one of {', '.join((*known, *self.extra))}, got {value!r:.40}", param, ctx)
+
+    def get_metavar(self, param, ctx=None):
+        from twin import methods
+
+        return "[" + "|".join((*methods.names(), *self.extra)) + "]"
+

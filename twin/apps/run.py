@@ -6,12 +6,12 @@ Output directory per run (:mod:`twin.rundir`): ``summary.json``, ``trace.npz``, 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict
 from pathlib import Path
 
+from twin import methods
 from twin.cell import open_cell
-from twin.control import PhotometricServo
-from twin.photometric import DHFeature, lenses_of
 from twin.records import RunInfo, RunSummary
 from twin.rundir import RECORDING, make_dir
 from twin.runfile import RunSpec
@@ -20,12 +20,13 @@ from twin.sinks.progress import ProgressSink
 from twin.sinks.summary import SummarySink
 
 
-def run_configuration(spec: RunSpec, method: str, cell, feature) -> dict:
+def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
     """Every resolved setting of a run, as its summary records it."""
     return {
         "run_file": spec.source,
         "experiment": spec.experiment,
         "method": method,
+        "method_options": dataclasses.asdict(spec.method_options[method]) if method in spec.method_options else {},
         "width": spec.camera.width,
         "calibration": cell.rig.to_dict(),
         "feature": spec.feature.to_dict(),
@@ -37,7 +38,7 @@ def run_configuration(spec: RunSpec, method: str, cell, feature) -> dict:
         "events": [asdict(e) for e in spec.events],
         "sensor": cell.sensor.describe(),
         "seed": spec.seed,
-        "n_pixels": feature.n_pixels,
+        "n_pixels": getattr(getattr(servo, "feature", None), "n_pixels", None),
     }
 
 
@@ -49,12 +50,15 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
     process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`)."""
     out_dir = make_dir(out_dir)
-    # Without a recording nobody looks at the lens HPVS does not use: skip rendering it (1/3 less
-    # time). Not with auto-exposure, which meters both lenses (the trajectory must not change).
+    m = methods.get(method)
+    options = spec.method_options.get(method) or methods.make_options(m)
+    # Without a recording nobody looks at the lens a one-lens method does not use: skip rendering it
+    # (1/3 less time). Not with auto-exposure, which meters both lenses (the trajectory must not change).
     skip = not record and not spec.sensor.auto_exposure
-    with open_cell(spec, lenses=lenses_of(method) if skip else (0, 1), workers=render_workers) as cell:
-        feature = DHFeature(cell.rig.cameras, cell.rig.T_flange_camera, spec.feature, method)
-        servo = PhotometricServo(feature, cell.desired_images, spec.control)
+    with open_cell(spec, lenses=tuple(m.lenses) if skip else (0, 1), workers=render_workers,
+                   with_range=m.needs_ranges) as cell:
+        servo = m.build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images, spec.feature, spec.control,
+                        options, cell.desired_ranges)
         header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene.name,
                   "paper": spec.paper.get(method)}
         sinks = [SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)]
@@ -64,7 +68,7 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
             sinks.append(RerunSink(Path(out_dir) / RECORDING, name=f"{spec.experiment}-{method}", robot=cell.view))
         sinks.append(ProgressSink(f"{spec.experiment} {method}", spec.loop.max_iterations, force=progress))
         info = RunInfo(T_world_desired=cell.T_world_desired, T_world_start=cell.T_world_start,
-                       desired_images=cell.desired_images, config=run_configuration(spec, method, cell, feature),
+                       desired_images=cell.desired_images, config=run_configuration(spec, method, cell, servo),
                        q_desired=cell.q_desired, q_start=cell.q_start, view=cell.view)
 
         def acquire(iteration, time_s):
@@ -72,5 +76,6 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
             acquire.last_timings_ms = cell.last_timings_ms
             return out
 
-        run_loop(acquire, cell.plant, servo, cell.T_world_desired, spec.loop, sinks=sinks, info=info, stop=stop)
+        run_loop(acquire, cell.plant, servo, cell.T_world_desired, spec.loop, sinks=sinks, info=info, stop=stop,
+                 needs_ranges=m.needs_ranges)
         return sinks[0].summary

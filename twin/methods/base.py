@@ -11,13 +11,13 @@ This module imports no PyBullet (numeric core).
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, is_dataclass
 from typing import Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from twin.validate import from_mapping, show
 from twin.control import ControlConfig, ControlStep, condition_number, solve_twist
 from twin.photometric import FeatureConfig
 
@@ -86,37 +86,18 @@ class NoOptions:
     """A method without options."""
 
 
-# --- option checks -------------------------------------------------------------------------------
+# --- options ------------------------------------------------------------------------------------
 
 
-def bad_option(name: str, expected: str, value) -> ValueError:
-    return ValueError(f"{name}: expected {expected}, got {value!r}")
-
-
-def check_number(name: str, value, lo=None, hi=None, lo_open=False, hi_open=False) -> None:
-    """A finite real number (not a bool) within [lo, hi] (open ends when asked)."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and lo is not None:
-        ok = value > lo if lo_open else value >= lo
-    if ok and hi is not None:
-        ok = value < hi if hi_open else value <= hi
-    if not ok:
-        lo_s = "" if lo is None else ("(" if lo_open else "[") + f"{lo:g}"
-        hi_s = "" if hi is None else f"{hi:g}" + (")" if hi_open else "]")
-        rng = f" in {lo_s or '(-inf'}, {hi_s or 'inf)'}" if (lo is not None or hi is not None) else ""
-        raise bad_option(name, f"a finite number{rng}", value)
-
-
-def check_choice(name: str, value, choices) -> None:
-    if value not in choices:
-        raise bad_option(name, f"one of {', '.join(choices)}", value)
-
-
-def make_options(method: Method, options=None):
+def make_options(method: Method, options=None, source: str | None = None, section: str = "options",
+                 error: type[Exception] = ValueError):
     """``method.Options`` from None (defaults), a mapping of field values, or an instance.
 
+    A mapping is checked by :func:`twin.validate.from_mapping` (types, unknown fields, the class's
+    own range checks), errors naming ``source`` (default: the method) and ``section``.
+
     Raises:
-        ValueError: an unknown field (the message lists the known ones) or a bad value.
+        ``error`` (a ValueError by default): an unknown field or a bad value.
     """
     cls = method.Options
     if options is None:
@@ -124,13 +105,8 @@ def make_options(method: Method, options=None):
     if isinstance(options, cls):
         return options
     if not isinstance(options, Mapping):
-        raise ValueError(f"options of method '{method.name}': expected a mapping or {cls.__name__}, got {options!r}")
-    known = [f.name for f in fields(cls)]
-    unknown = [k for k in options if k not in known]
-    if unknown:
-        raise ValueError(f"options of method '{method.name}': unknown field '{unknown[0]}' "
-                         f"(known: {', '.join(known) or 'none'})")
-    return cls(**dict(options))
+        raise error(f"options of method '{method.name}': expected a mapping or {cls.__name__}, got {show(options)}")
+    return from_mapping(cls, dict(options), source=source or f"method '{method.name}'", section=section, error=error)
 
 
 def check_method(method) -> None:
@@ -186,5 +162,5 @@ def require_ranges(name: str, ranges, lenses) -> list:
     return [ranges[i] for i in lenses]
 
 
-__all__ = ["Linearization", "Method", "NoOptions", "Servo", "bad_option", "check_choice", "check_method",
-           "check_number", "make_options", "require_ranges", "solve_step"]
+__all__ = ["Linearization", "Method", "NoOptions", "Servo", "check_method", "make_options", "require_ranges",
+           "solve_step"]

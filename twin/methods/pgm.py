@@ -45,7 +45,8 @@ import numpy as np
 from twin.camera import UnifiedCamera, point_interaction_rows
 from twin.control import ControlConfig
 from twin.geometry import invert, twist_transform
-from twin.methods.base import Linearization, bad_option, check_number, make_options, solve_step
+from twin.methods.base import Linearization, make_options, solve_step
+from twin.validate import FieldError, number
 from twin.photometric import FeatureConfig, image_gradients, preprocess
 
 
@@ -82,15 +83,15 @@ class PGMOptions:
     kernel_cut: float = 3.0
 
     def __post_init__(self):
-        check_number("lambda_min_px", self.lambda_min_px, lo=0.25, hi=50.0)
-        check_number("lambda_start_px", self.lambda_start_px, lo=0.25, hi=50.0)
+        number(self.lambda_min_px, "lambda_min_px", lo=0.25, hi=50.0)
+        number(self.lambda_start_px, "lambda_start_px", lo=0.25, hi=50.0)
         if self.lambda_start_px < self.lambda_min_px:
-            raise bad_option("lambda_start_px", f"a number >= lambda_min_px ({self.lambda_min_px:g})",
+            raise FieldError("lambda_start_px", f"a number >= lambda_min_px ({self.lambda_min_px:g})",
                              self.lambda_start_px)
-        check_number("shrink", self.shrink, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
-        check_number("switch_rel", self.switch_rel, lo=0.0, hi=1.0)
-        check_number("switch_drop", self.switch_drop, lo=0.0, hi=1.0, hi_open=True)
-        check_number("kernel_cut", self.kernel_cut, lo=1.0, hi=6.0)
+        number(self.shrink, "shrink", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        number(self.switch_rel, "switch_rel", lo=0.0, hi=1.0)
+        number(self.switch_drop, "switch_drop", lo=0.0, hi=1.0, hi_open=True)
+        number(self.kernel_cut, "kernel_cut", lo=1.0, hi=6.0)
 
     def levels(self) -> tuple[float, ...]:
         """lambda_g of every level, widest first."""

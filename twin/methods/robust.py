@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.control import ControlConfig, DegenerateInteraction, normal_equations
-from twin.methods.base import Linearization, check_choice, check_number, make_options, solve_step
+from twin.methods.base import Linearization, make_options, solve_step
+from twin.validate import choice, number
 from twin.photometric import DHFeature, FeatureConfig
 
 ESTIMATORS = ("tukey", "huber", "cauchy")
@@ -76,7 +77,7 @@ def m_weights(r: np.ndarray, estimator: str, sigma: float) -> np.ndarray:
 def row_scales(r: np.ndarray, estimator: str, sigma: float) -> np.ndarray:
     """sqrt(w(r)) (float32), computed directly (Tukey: max(0, 1 - (r/C)^2); Huber:
     min(1, C/|r|)^(1/2); Cauchy: (1 + (r/C)^2)^(-1/2)), the factor IRLS applies to rows."""
-    check_choice("estimator", estimator, ESTIMATORS)
+    choice(estimator, "estimator", ESTIMATORS)
     u = np.multiply(np.asarray(r, dtype=np.float32), np.float32(1.0 / (C_FACTOR[estimator] * sigma)))
     if estimator == "tukey":
         np.multiply(u, u, out=u)
@@ -109,9 +110,9 @@ class RobustOptions:
     row_scale: str = "sqrt_w"
 
     def __post_init__(self):
-        check_choice("estimator", self.estimator, ESTIMATORS)
-        check_number("scale_floor_dn", self.scale_floor_dn, lo=0.0, hi=255.0, lo_open=True)
-        check_choice("row_scale", self.row_scale, ROW_SCALES)
+        choice(self.estimator, "estimator", ESTIMATORS)
+        number(self.scale_floor_dn, "scale_floor_dn", lo=0.0, hi=255.0, lo_open=True)
+        choice(self.row_scale, "row_scale", ROW_SCALES)
 
 
 class RobustServo:

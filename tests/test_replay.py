@@ -32,7 +32,7 @@ def test_replay_1_dhpvs_converges_headless(tmp_path):
 
 def test_arm_run_is_deterministic(tmp_path):
     spec = load_run(runs_dir() / "real" / "exp2.yaml")
-    spec = spec.with_fields({"camera.width": 48, "loop.max_iterations": 12})
+    spec = spec.with_fields({"camera.width": 96, "loop.max_iterations": 12})
     a = execute(spec, "dhpvs", tmp_path / "a", record=False, progress=False)
     b = execute(spec, "dhpvs", tmp_path / "b", record=False, progress=False)
     ta, tb = np.load(tmp_path / "a" / "trace.npz"), np.load(tmp_path / "b" / "trace.npz")

@@ -19,6 +19,7 @@ Conventions:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -56,6 +57,9 @@ class Cell:
         q_desired, q_start: the arm's q* and q0 (rad), None for a free rig.
         lenses: the lenses rendered during the run (the others come back blank).
         with_range: acquisitions carry range maps.
+        self_mask: acquisitions mark in ``robot_mask`` the pixels where the arm's own links are
+            seen now or in the desired acquisition (``feature.self_mask`` on an arm run).
+        desired_robot_masks: where the arm is seen in the desired acquisition (with ``self_mask``).
         describe: every setting of the world, for the run summary.
         view: what a 3D view can show (the robot model), or None.
     """
@@ -73,6 +77,8 @@ class Cell:
     desired_ranges: list | None = None
     lenses: tuple = (0, 1)
     with_range: bool = False
+    self_mask: bool = False
+    desired_robot_masks: list | None = None
     describe: dict = field(default_factory=dict)
     view: dict | None = None
     last_timings_ms: dict = field(default_factory=dict)
@@ -96,9 +102,12 @@ class Cell:
         t0 = time.perf_counter()
         if self.scene is not None:
             self.scene.set_time(time_s)
-        raw = self.world.render(self.plant.rig_pose(), iteration, self.lenses, self.with_range)
+        raw = self.world.render(self.plant.rig_pose(), iteration, self.lenses, self.with_range, self.self_mask)
         t1 = time.perf_counter()
         out = self.sensor.apply(raw, time_s=time_s)
+        if self.self_mask:
+            out = [a if a.robot_mask is None else dataclasses.replace(a, robot_mask=a.robot_mask | d)
+                   for a, d in zip(out, self.desired_robot_masks)]
         self.last_timings_ms = {"render": 1e3 * (t1 - t0), "sensor": 1e3 * (time.perf_counter() - t1)}
         return out
 
@@ -128,7 +137,8 @@ class AnalyticWorld:
         self.room = AnalyticBoxWorld(seed=seed)
         self.rig = rig
 
-    def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False) -> list:
+    def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False,
+               robot_mask: bool = False) -> list:
         poses = [np.asarray(T_world_rig, float) @ T for T in self.rig.T_flange_camera]
         return [self.room.render_lens(c, T) if lenses is None or i in lenses else LensImage.blank(c)
                 for i, (c, T) in enumerate(zip(self.rig.cameras, poses))]
@@ -261,8 +271,9 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
         T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
 
         # desired acquisition at q* / the desired pose, lights on, occluders elsewhere
+        self_mask = arm and spec.feature.self_mask
         scene.set_time(DESIRED_TIME_S)
-        raw = world.render(T_world_desired, -1, None, with_range)
+        raw = world.render(T_world_desired, -1, None, with_range, self_mask)
         if arm:
             plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.frame_period_s,
                              substeps=spec.plant.substeps)
@@ -302,6 +313,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
                     desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
                     T_world_start=T_world_start, q_desired=None if q_star is None else np.asarray(q_star).tolist(),
                     q_start=None if q0 is None else np.asarray(q0).tolist(), lenses=lenses, with_range=with_range,
+                    self_mask=self_mask, desired_robot_masks=[a.robot_mask for a in raw] if self_mask else None,
                     describe=describe, view=view)
     except BaseException:
         world.close()

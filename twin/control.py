@@ -145,8 +145,13 @@ class PhotometricServo:
             self._LT_star = feature.interaction_T(self._pre_star, desired_ranges)
             self._H_star = (self._LT_star @ self._LT_star.T).astype(np.float64)
 
-    def step(self, images, ranges=None) -> ControlStep:
+    def step(self, images, ranges=None, exclude=None) -> ControlStep:
         """One iteration: s, e = s - s*, L_Theta, v (eq. 10).
+
+        Args:
+            images: the current acquisition (c1, c2).
+            ranges: range maps (c1, c2) for L, or None (rho_m).
+            exclude: per lens (H, W) bool of pixels to leave out (the robot's own links), or None.
 
         Raises:
             DegenerateInteraction: see :func:`solve_twist`.
@@ -155,6 +160,7 @@ class PhotometricServo:
         pre = self.feature.preprocess(images)
         s = self.feature.features(pre)
         e = s - self.s_star
+        keep = self.feature.keep_rows(exclude)
         if self.config.L_at == "current":
             LT = self.feature.interaction_T(pre, ranges, out=self._LT_buf)
         elif self.config.L_at == "desired":
@@ -163,13 +169,20 @@ class PhotometricServo:
             mean = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
             LT = self.feature.interaction_T(mean, ranges, out=self._LT_buf)
         t1 = time.perf_counter()
-        H = self._H_star if self.config.L_at == "desired" else None
-        if H is None:
-            H, g = normal_equations(LT, e)
+        if keep is not None:
+            H, g = normal_equations(LT, e, keep)
+            n_rows = float(keep.sum())
+            cost = float(np.dot(keep.astype(np.float64), e.astype(np.float64) ** 2))
+            extra = {"excluded_fraction": 1.0 - n_rows / max(e.size, 1)}
         else:
-            g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+            H = self._H_star if self.config.L_at == "desired" else None
+            if H is None:
+                H, g = normal_equations(LT, e)
+            else:
+                g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+            n_rows, cost, extra = e.size, float(np.dot(e.astype(np.float64), e)), {}
         cond = condition_number(H)
-        v = solve_twist(H, g, self.config, n_rows=e.size)
+        v = solve_twist(H, g, self.config, n_rows=n_rows)
         t2 = time.perf_counter()
-        return ControlStep(v_rig=v, e=e, cost=float(np.dot(e.astype(np.float64), e)), cond=cond,
-                           timings_ms={"feature_L": 1e3 * (t1 - t0), "solve": 1e3 * (t2 - t1)})
+        return ControlStep(v_rig=v, e=e, cost=cost, cond=cond,
+                           timings_ms={"feature_L": 1e3 * (t1 - t0), "solve": 1e3 * (t2 - t1)}, extra=extra)

@@ -19,7 +19,7 @@ import numpy as np
 
 from twin.camera import DEFAULT_BORDER_PX, UnifiedCamera, point_interaction_rows
 from twin.geometry import invert, twist_transform
-from twin.validate import number
+from twin.validate import boolean, number
 
 #: ViSP's 7-tap derivative filter (used by the paper's code): correlation kernel for I[-3..+3].
 DERIVATIVE_7TAP = np.array([-112.0, -913.0, -2047.0, 0.0, 2047.0, 913.0, 112.0]) / 8418.0
@@ -49,11 +49,16 @@ class FeatureConfig:
             gradients (0 = off). TinyRenderer samples textures nearest-neighbour; 1 px helps.
         border_px: border removed from each lens's validity mask (camera.mask).
         rho_m: the constant range used in L_x when no range map is given (paper: 1 m).
+        self_mask: leave out of s and L the pixels where the robot's own links are seen, in the
+            current or the desired acquisition, with the margin the pre-blur and the gradient
+            filter reach (:meth:`exclusion_radius_px`); only arm runs have such pixels. The
+            static-scene L of eqs. 12-15 does not model the arm's image motion.
     """
 
     blur_sigma_px: float = 1.0
     border_px: int = DEFAULT_BORDER_PX
     rho_m: float = 1.0
+    self_mask: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "blur_sigma_px", number(self.blur_sigma_px, "blur_sigma_px", lo=0.0, hi=BLUR_MAX_PX,
@@ -61,6 +66,12 @@ class FeatureConfig:
         object.__setattr__(self, "border_px", number(self.border_px, "border_px", lo=0, hi=BORDER_MAX_PX, integer=True,
                                                      unit="px"))
         object.__setattr__(self, "rho_m", number(self.rho_m, "rho_m", lo=0.0, lo_open=True, hi=100.0, unit="m"))
+        object.__setattr__(self, "self_mask", boolean(self.self_mask, "self_mask"))
+
+    def exclusion_radius_px(self) -> int:
+        """How far (px) an excluded pixel reaches into its neighbours' s and L: half the 7-tap
+        derivative filter plus the radius of OpenCV's pre-blur kernel (round(4 sigma))."""
+        return 3 + (int(round(4.0 * self.blur_sigma_px)) if self.blur_sigma_px > 0 else 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,6 +92,19 @@ def image_gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     gu = cv2.filter2D(img, cv2.CV_32F, k.reshape(1, 7), borderType=cv2.BORDER_REFLECT)
     gv = cv2.filter2D(img, cv2.CV_32F, k.reshape(7, 1), borderType=cv2.BORDER_REFLECT)
     return gu, gv
+
+
+def keep_images(exclude, used, config: FeatureConfig):
+    """Per lens of ``used``: the (H, W) float32 0/1 image of the pixels left in when ``exclude``
+    (per lens of the full pair, (H, W) bool or None) marks pixels to leave out, grown by
+    ``config.exclusion_radius_px()``; None for a lens without exclusion, None for all when nothing
+    is excluded."""
+    if exclude is None or all(exclude[i] is None for i in used):
+        return None
+    r = config.exclusion_radius_px()
+    kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)  # the blur and the gradients reach a square
+    return [None if exclude[i] is None else 1.0 - cv2.dilate(np.asarray(exclude[i], np.uint8), kernel).astype(np.float32)
+            for i in used]
 
 
 class LensFeature:
@@ -182,6 +206,16 @@ class DHFeature:
     def features(self, pre) -> np.ndarray:
         """s (eq. 7): stacked masked intensities of the used lenses, c1 first."""
         return np.concatenate([lf.intensities(img) for lf, img in zip(self.lenses, pre)])
+
+    def keep_rows(self, exclude) -> np.ndarray | None:
+        """(N,) float32 row weights, 0 for the pixels ``exclude`` marks (per lens of the full pair,
+        (H, W) bool or None), dilated by the config's exclusion radius, else 1; None when nothing is
+        excluded."""
+        keeps = keep_images(exclude, self.used, self.config)
+        if keeps is None:
+            return None
+        return np.concatenate([np.ones(lf.n_pixels, np.float32) if k is None else k.reshape(-1)[lf.flat_index]
+                               for lf, k in zip(self.lenses, keeps)])
 
     def interaction_T(self, pre, ranges=None, out=None, row_scale=None) -> np.ndarray:
         """L_Theta transposed, (6, N) float32 (eq. 19); ``ranges`` is None or the full

@@ -48,11 +48,13 @@ class LensImage:
             content), or None when the producer does not know it.
         range_m: (H, W) float32 distance from the lens centre to the surface along each pixel's
             ray (m), NaN where no surface was hit; None unless requested.
+        robot_mask: (H, W) bool, True where the robot's own links are seen (None unless requested).
     """
 
     image: np.ndarray
     mask: np.ndarray | None
     range_m: np.ndarray | None = None
+    robot_mask: np.ndarray | None = None
 
     @classmethod
     def blank(cls, camera) -> "LensImage":

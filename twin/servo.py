@@ -227,7 +227,12 @@ def run_loop(
             err = PoseError.between(T, T_world_desired)
             degenerate, extra = None, {}
             try:
-                cs = servo.step(images, [a.range_m for a in acq] if needs_ranges else None)
+                rng = [a.range_m for a in acq] if needs_ranges else None
+                exclude = [a.robot_mask for a in acq]
+                if any(m is not None for m in exclude):    # the robot's own links: left out of s and L
+                    cs = servo.step(images, rng, exclude=exclude)
+                else:
+                    cs = servo.step(images, rng)
                 v = saturate(cs.v_rig, config.max_linear_mps,
                              None if config.max_angular_dps is None else np.radians(config.max_angular_dps))
                 cost, cond = cs.cost, cs.cond

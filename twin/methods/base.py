@@ -42,9 +42,15 @@ class Linearization:
 class Servo(Protocol):
     """A built control law holding its desired acquisition (and any state, e.g. a schedule)."""
 
-    def step(self, images: Sequence[np.ndarray], ranges: Sequence[np.ndarray] | None = None) -> ControlStep:
+    def step(self, images: Sequence[np.ndarray], ranges: Sequence[np.ndarray] | None = None,
+             exclude: Sequence[np.ndarray | None] | None = None) -> ControlStep:
         """One iteration from the full (c1, c2) acquisition (unused lenses may be blank); returns
         v_rig (rig frame), e, cost = ||e||^2, cond(L), timings_ms {'feature_L', 'solve'} and extra.
+
+        ``exclude`` (per lens (H, W) bool, or None): pixels to leave out of s and L -- the arm's own
+        links with ``feature.self_mask`` (the loop passes it only when there are such pixels);
+        :func:`twin.photometric.keep_images` grows it by the filters' reach. Their values must not
+        change the twist (tests/test_self_mask.py holds every built-in to that).
 
         Raises:
             twin.control.DegenerateInteraction: no safe twist exists.

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.camera import point_interaction_rows
-from twin.control import ControlConfig
+from twin.control import normal_equations, ControlConfig
 from twin.methods.base import Linearization, NoOptions, make_options, require_ranges, solve_step
 from twin.photometric import DHFeature, FeatureConfig, LensFeature, image_gradients
 
@@ -70,11 +70,10 @@ class RangeRows:
         """(6, N) float32 rows in the rig frame, L_I V (eq. 18)."""
         return np.ascontiguousarray(self.V_lens_rig.T @ LT_lens.astype(np.float64), dtype=np.float32)
 
-    def normal(self, LT_lens, e) -> tuple[np.ndarray, np.ndarray]:
-        """V^T (L^T L) V and V^T L^T e of this lens, float64 (rig frame)."""
+    def normal(self, LT_lens, e, w=None) -> tuple[np.ndarray, np.ndarray]:
+        """V^T (L^T W L) V and V^T L^T W e of this lens, float64 (rig frame; W = diag(w), or I)."""
         V = self.V_lens_rig
-        H = (LT_lens @ LT_lens.T).astype(np.float64)
-        g = (LT_lens @ e).astype(np.float64)
+        H, g = normal_equations(LT_lens, e, w)
         return V.T @ H @ V, V.T @ g
 
 
@@ -107,8 +106,9 @@ class DepthServo:
         LT = np.concatenate([rr.rig_rows(rr.interaction_lens(p, r)[0]) for rr, p, r in zip(self.rows, pre, rs)], axis=1)
         return Linearization(s=self.feature.features(pre), LT=LT)
 
-    def step(self, images, ranges=None):
-        """One iteration of eq. 10 with the true-range L (current ranges for L_at current and mean).
+    def step(self, images, ranges=None, exclude=None):
+        """One iteration of eq. 10 with the true-range L (current ranges for L_at current and mean);
+        ``exclude`` as :meth:`twin.control.PhotometricServo.step`.
 
         Raises:
             ValueError: no range maps; DegenerateInteraction: see twin.control.solve_twist.
@@ -116,6 +116,7 @@ class DepthServo:
         t0 = time.perf_counter()
         pre = self.feature.preprocess(images)
         e = self.feature.features(pre) - self.s_star
+        keep = self.feature.keep_rows(exclude)
         n_fallback = 0
         if self.control.L_at == "desired":
             Ls = self._L_star
@@ -130,12 +131,17 @@ class DepthServo:
         t1 = time.perf_counter()
         H = np.zeros((6, 6))
         g = np.zeros(6)
-        for rr, L, e_i in zip(self.rows, Ls, self._split(e)):
-            Hi, gi = rr.normal(L, e_i)
+        ks = [None] * len(self.rows) if keep is None else self._split(keep)
+        for rr, L, e_i, k in zip(self.rows, Ls, self._split(e), ks):
+            Hi, gi = rr.normal(L, e_i, k)
             H += Hi
             g += gi
         extra = {"range_fallback_fraction": n_fallback / e.size}
-        return solve_step(H, g, e, self.control, e.size, t0, t1, extra)
+        if keep is None:
+            return solve_step(H, g, e, self.control, e.size, t0, t1, extra)
+        extra["excluded_fraction"] = 1.0 - float(keep.sum()) / max(e.size, 1)
+        cost = float(np.dot(keep.astype(np.float64), e.astype(np.float64) ** 2))
+        return solve_step(H, g, e, self.control, float(keep.sum()), t0, t1, extra, cost=cost)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from twin.control import ControlConfig
 from twin.geometry import invert, twist_transform
 from twin.methods.base import Linearization, make_options, solve_step
 from twin.validate import FieldError, number
-from twin.photometric import FeatureConfig, image_gradients, preprocess
+from twin.photometric import FeatureConfig, image_gradients, keep_images, preprocess
 
 
 def gaussian_kernel(lambda_px: float, cut: float = 3.0) -> np.ndarray:
@@ -131,20 +131,24 @@ class PGMLens:
     def n_rows(self) -> int:
         return self.camera.width * self.camera.height
 
-    def mixture(self, pre: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """G (H, W) float32 of a preprocessed image."""
-        return mixture_filter(pre * self.mask, k)
+    def mixture(self, pre: np.ndarray, k: np.ndarray, keep=None) -> np.ndarray:
+        """G (H, W) float32 of a preprocessed image, over the mask (times ``keep``, an (H, W) 0/1
+        image of the pixels left in, when some are excluded)."""
+        return mixture_filter(pre * (self.mask if keep is None else self.mask * keep), k)
 
-    def interaction_lens(self, pre: np.ndarray, k: np.ndarray, range_m=None) -> np.ndarray:
+    def interaction_lens(self, pre: np.ndarray, k: np.ndarray, range_m=None, keep=None) -> np.ndarray:
         """L_G in the lens frame, (6, H, W) float32: the mixture filter on each column of L_I.
 
         Args:
             range_m: optional (H, W) range map (m) for L_I's translation columns instead of
                 rho_m (non-finite or non-positive ranges keep rho_m).
+            keep: optional (H, W) 0/1 image of the pixels in the mixture (see :meth:`mixture`).
         """
         gu, gv = image_gradients(pre)
         LI = np.multiply(self.A_u, gu, out=self._LI)
         LI += np.multiply(self.A_v, gv, out=self._tmp)
+        if keep is not None:
+            LI *= keep
         if range_m is not None:
             r = np.asarray(range_m, dtype=np.float32)
             ok = np.isfinite(r) & (r > 0)
@@ -213,10 +217,19 @@ class PGMServo:
             self._star[lam] = (G, LG)
         return self._star[lam]
 
-    def _photometric_cost(self, pre) -> float:
+    def _photometric_cost(self, pre, keeps=None) -> float:
         s = np.concatenate([p.reshape(-1)[lf.mask_index] for p, lf in zip(pre, self.lenses)])
         d = (s - self._s_star_I).astype(np.float64)
+        if keeps is not None:
+            d *= np.concatenate([kp.reshape(-1)[lf.mask_index] for kp, lf in zip(keeps, self.lenses)])
         return float(np.dot(d, d))
+
+    def _keeps(self, exclude):
+        """Per used lens, the (H, W) float32 0/1 image of the pixels left in, or None."""
+        keeps = keep_images(exclude, self.used, self.config)
+        if keeps is None:
+            return None
+        return [np.ones(lf.mask.shape, np.float32) if kp is None else kp for lf, kp in zip(self.lenses, keeps)]
 
     def linearize(self, images, ranges=None) -> Linearization:
         """s = G and L_G (rig frame) at the current lambda_g, at these images."""
@@ -226,8 +239,10 @@ class PGMServo:
         LT = np.concatenate([lf.rig_rows(lf.interaction_lens(p, k)) for lf, p in zip(self.lenses, pre)], axis=1)
         return Linearization(s=s, LT=LT)
 
-    def step(self, images, ranges=None):
+    def step(self, images, ranges=None, exclude=None):
         """One iteration of eq. 10 on (G, L_G) at the current level, then the schedule update.
+        ``exclude`` (per lens (H, W) bool, or None): pixels left out of both mixtures, G and G*, and
+        of L_G.
 
         Raises:
             DegenerateInteraction: see twin.control.solve_twist.
@@ -235,15 +250,22 @@ class PGMServo:
         t0 = time.perf_counter()
         lam = self.lambda_g_px
         k = self._kernel(lam)
-        G_star, LG_star = self._desired(lam)
+        keeps = self._keeps(exclude)
+        if keeps is None:
+            G_star, LG_star = self._desired(lam)
+        else:  # the mixtures over the pixels left in, both of them
+            G_star = [lf.mixture(p, k, kp) for lf, p, kp in zip(self.lenses, self._pre_star, keeps)]
+            LG_star = None if self.control.L_at != "desired" else [
+                lf.interaction_lens(p, k, keep=kp) for lf, p, kp in zip(self.lenses, self._pre_star, keeps)]
         pre = self._preprocess(images)
         at = pre
         if self.control.L_at == "mean":
             at = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
         es, LGs = [], []
         for i, (lf, p) in enumerate(zip(self.lenses, pre)):
-            es.append((lf.mixture(p, k) - G_star[i]).reshape(-1))
-            LGs.append(LG_star[i] if LG_star is not None else lf.interaction_lens(at[i], k))
+            kp = None if keeps is None else keeps[i]
+            es.append((lf.mixture(p, k, kp) - G_star[i]).reshape(-1))
+            LGs.append(LG_star[i] if LG_star is not None else lf.interaction_lens(at[i], k, keep=kp))
         t1 = time.perf_counter()
         H = np.zeros((6, 6))
         g = np.zeros(6)
@@ -254,7 +276,7 @@ class PGMServo:
         e = np.concatenate(es) if len(es) > 1 else es[0]
         cost = float(np.dot(e.astype(np.float64), e))
         extra = {"lambda_g_px": lam, "pgm_level": self.level, "pgm_levels": len(self.levels),
-                 "photometric_cost": self._photometric_cost(pre)}
+                 "photometric_cost": self._photometric_cost(pre, keeps)}
         # texture-less test of solve_twist on the normalised mixture (L_G / kernel mass, in DN per m or rad)
         mass = float(np.sum(k, dtype=np.float64)) ** 2
         st = solve_step(H, g, e, self.control, e.size * mass * mass, t0, t1, extra, cost=cost)

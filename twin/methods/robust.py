@@ -128,12 +128,15 @@ class RobustServo:
         self._LT_buf = np.empty((6, feature.n_pixels), np.float32)
         self._LT_star = feature.interaction_T(self._pre_star, desired_ranges) if control.L_at == "desired" else None
 
-    def row_scales(self, e: np.ndarray) -> tuple[np.ndarray, float]:
-        """The factors on the rows of L and e (sqrt of W's diagonal) for a residual e, and sigma (DN)."""
-        sigma = mad_scale(e, self.options.scale_floor_dn)
+    def row_scales(self, e: np.ndarray, keep: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """The factors on the rows of L and e (sqrt of W's diagonal) for a residual e, and sigma (DN);
+        rows with ``keep`` 0 (excluded pixels) get 0 and take no part in the scale."""
+        sigma = mad_scale(e if keep is None else e[keep > 0], self.options.scale_floor_dn)
         r = row_scales(e, self.options.estimator, sigma)
         if self.options.row_scale == "w":
             r *= r
+        if keep is not None:
+            r *= keep
         return r, sigma
 
     def _scaled_L(self, pre, ranges, r):
@@ -151,8 +154,9 @@ class RobustServo:
         r, _ = self.row_scales(s - self.s_star)
         return Linearization(s=s, LT=self.feature.interaction_T(pre, ranges), weights=r * r)
 
-    def step(self, images, ranges=None):
-        """One IRLS-weighted iteration (eq. 10 on W^(1/2) L, W^(1/2) e).
+    def step(self, images, ranges=None, exclude=None):
+        """One IRLS-weighted iteration (eq. 10 on W^(1/2) L, W^(1/2) e); ``exclude`` as
+        :meth:`twin.control.PhotometricServo.step`.
 
         Raises:
             DegenerateInteraction: weighted L rank-deficient, or every weight zero.
@@ -160,7 +164,10 @@ class RobustServo:
         t0 = time.perf_counter()
         pre = self.feature.preprocess(images)
         e = self.feature.features(pre) - self.s_star
-        r, sigma = self.row_scales(e)  # the weights depend on e only: known before L
+        keep = self.feature.keep_rows(exclude)
+        if keep is not None and not keep.any():
+            raise DegenerateInteraction("every pixel is excluded")
+        r, sigma = self.row_scales(e, keep)  # the weights depend on e only: known before L
         w_sum = float(np.dot(r, r))
         if not w_sum > 0:
             raise DegenerateInteraction("every row has zero robust weight")
@@ -169,6 +176,8 @@ class RobustServo:
         er = r * e
         H, g = normal_equations(LTr, er)
         extra = {"scale_dn": sigma, "weight_mean": w_sum / e.size, "weighted_cost": float(np.dot(er, er))}
+        if keep is not None:
+            extra["excluded_fraction"] = 1.0 - float(keep.sum()) / max(e.size, 1)
         return solve_step(H, g, e, self.control, w_sum, t0, t1, extra)
 
 

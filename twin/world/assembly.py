@@ -46,15 +46,20 @@ class World:
     def parallel(self) -> bool:
         return self.renderer is not None and not hasattr(self.renderer, "render_lens")
 
-    def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False) -> list:
+    def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False,
+               robot_mask: bool = False) -> list:
         """The ideal images of the lenses at rig pose ``T_world_rig`` in the world's current state,
         lit as the scene is at servo ``iteration``. Only ``lenses`` are drawn (others come back
-        blank), except with render workers, which always draw both."""
+        blank), except with render workers, which always draw both. With ``robot_mask`` (and the
+        arm in the world) each image marks where the arm's own links are seen."""
         light = self.scene.light_at(iteration) if self.scene is not None else None
         poses = [np.asarray(T_world_rig, float) @ T for T in self.T_flange_lens]
-        if lenses is None or self.parallel or tuple(lenses) == tuple(range(len(poses))):
-            return self.renderer.render(poses, light=light, with_range=with_range)
-        return [self.renderer.render_lens(i, T, light, with_range) if i in lenses else LensImage.blank(c)
+        if self.parallel:
+            return self.renderer.render(poses, light=light, with_range=with_range, robot_mask=robot_mask)
+        bodies = (self.robot.body_id,) if robot_mask and self.robot is not None else ()
+        if lenses is None or tuple(lenses) == tuple(range(len(poses))):
+            return self.renderer.render(poses, light=light, with_range=with_range, mask_bodies=bodies)
+        return [self.renderer.render_lens(i, T, light, with_range, bodies) if i in lenses else LensImage.blank(c)
                 for i, (c, T) in enumerate(zip(self.cameras, poses))]
 
     def close(self) -> None:
@@ -149,13 +154,14 @@ def render_worker(conn, spec: dict) -> None:  # pragma: no cover - runs in a chi
             if msg[0] == "stats":
                 conn.send(("stats", dict(renderer.stats)))
                 continue
-            _, q, t_s, light, T, with_range = msg
+            _, q, t_s, light, T, with_range, robot_mask = msg
             if world.robot is not None and q is not None:
                 world.robot.set_joint_positions(np.asarray(q, dtype=float))
             if t_s is not None:
                 world.scene.set_time(t_s)
-            li = renderer.render([T], light, with_range)[0]
-            conn.send(("image", li.image, li.range_m))
+            bodies = (world.robot.body_id,) if robot_mask and world.robot is not None else ()
+            li = renderer.render([T], light, with_range, bodies)[0]
+            conn.send(("image", li.image, li.range_m, li.robot_mask))
         world.close()
     except Exception:
         try:
@@ -239,7 +245,7 @@ class ParallelDHRenderer:
             raise
 
     def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False, *,
-               joint_positions=None, time_s: float | None = None) -> list:
+               joint_positions=None, time_s: float | None = None, robot_mask: bool = False) -> list:
         """Like :meth:`DHRenderer.render`; the world state is ``joint_positions`` (default: the robot
         object's current ones) and ``time_s`` (default: the scene object's current time)."""
         if self._closed:
@@ -253,7 +259,7 @@ class ParallelDHRenderer:
         q = None if joint_positions is None else np.asarray(joint_positions, dtype=float)
         light = self.settings.light if light is None else light
         for conn, T in zip(self._conns, T_world_lenses):
-            conn.send(("render", q, time_s, light, np.asarray(T, dtype=float), bool(with_range)))
+            conn.send(("render", q, time_s, light, np.asarray(T, dtype=float), bool(with_range), bool(robot_mask)))
         out = []
         for conn, mask in zip(self._conns, self.masks):
             try:
@@ -264,7 +270,7 @@ class ParallelDHRenderer:
             if msg[0] == "error":
                 self.close()
                 raise RuntimeError(f"render worker failed:\n{msg[1]}")
-            out.append(LensImage(msg[1], mask, msg[2]))
+            out.append(LensImage(msg[1], mask, msg[2], msg[3]))
         return out
 
     def worker_stats(self) -> list:

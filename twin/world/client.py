@@ -38,11 +38,14 @@ def camera_calls(client_id: int) -> int:
     return _CAMERA_CALLS.get(client_id, 0)
 
 
-def camera_image(client_id: int, width: int, height: int, view: list, proj: list, light_kwargs: dict):
-    """One TinyRenderer ``getCameraImage`` call (no segmentation mask), counted per client."""
+def camera_image(client_id: int, width: int, height: int, view: list, proj: list, light_kwargs: dict,
+                 segmentation: bool = False):
+    """One TinyRenderer ``getCameraImage`` call, counted per client; with ``segmentation`` the fifth
+    output is the per-pixel body unique id (-1 where nothing is drawn), else nothing."""
     _CAMERA_CALLS[client_id] = _CAMERA_CALLS.get(client_id, 0) + 1
     return p.getCameraImage(width, height, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER,
-                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client_id, **light_kwargs)
+                            flags=0 if segmentation else p.ER_NO_SEGMENTATION_MASK, physicsClientId=client_id,
+                            **light_kwargs)
 
 
 def add_box_obstacle(client_id: int, half_extents, position) -> int:

@@ -278,6 +278,7 @@ class DHRenderer:
             self._gl = GLTiles(self.client_id)
         self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
         self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
+        self._matlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
         self.reset_stats()
 
     def close(self) -> None:
@@ -289,22 +290,27 @@ class DHRenderer:
     def reset_stats(self) -> None:
         self.stats = {"calls": 0, "guard_calls": 0, "renders": 0, "t_total_s": 0.0, "t_getcam_s": 0.0, "pixels": 0}
 
-    def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False) -> list:
+    def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False,
+               mask_bodies=()) -> list:
         """Render every lens at its pose.
 
         Args:
             T_world_lenses: one 4x4 pose per camera (lens frame in the world).
             light: light for this acquisition (default: the settings' light). Passed in full.
             with_range: also return the per-pixel range (m) from the depth buffer.
+            mask_bodies: body ids (the robot's) whose pixels the images' ``robot_mask`` marks.
 
         Returns:
             list of :class:`LensImage`, one per camera.
         """
         if len(T_world_lenses) != len(self.cameras):
             raise ValueError(f"expected {len(self.cameras)} lens poses, got {len(T_world_lenses)}")
-        return [self.render_lens(i, T, light, with_range) for i, T in enumerate(T_world_lenses)]
+        return [self.render_lens(i, T, light, with_range, mask_bodies) for i, T in enumerate(T_world_lenses)]
 
-    def render_lens(self, i: int, T_world_lens, light: LightSettings | None = None, with_range: bool = False) -> LensImage:
+    def render_lens(self, i: int, T_world_lens, light: LightSettings | None = None, with_range: bool = False,
+                    mask_bodies=()) -> LensImage:
+        """One lens (see :meth:`render`); ``mask_bodies``: body ids whose pixels come back as the
+        image's ``robot_mask`` (True where one of them is seen, also partly)."""
         t_start = time.perf_counter()
         light = self.settings.light if light is None else light
         kw = light.pybullet_kwargs()
@@ -316,6 +322,11 @@ class DHRenderer:
         t_gc = 0.0
         cid = self.client_id
         pads = 0
+        seg = bool(mask_bodies)
+        if seg and self._gl is not None:
+            raise NotImplementedError("renderer 'gl' does not produce a robot mask")
+        matlas = self._matlas[i] if seg else None
+        bodies = np.asarray(sorted(mask_bodies), dtype=np.int32)
         if self._gl is not None:
             self._gl.sync()
         elif self.settings.history_guard and camera_calls(cid) % 2:
@@ -332,10 +343,13 @@ class DHRenderer:
                 t_gc += time.perf_counter() - t0
                 np.matmul(rgb, GREY_WEIGHTS, out=sl)
             else:
-                _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
+                _, _, rgba, depth, ids = camera_image(cid, tile.width, tile.height, view, tile.proj, kw, seg)
                 t_gc += time.perf_counter() - t0
                 rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
                 np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
+                if seg:
+                    ids = np.asarray(ids, dtype=np.int32).reshape(tile.height, tile.width)
+                    matlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width] = np.isin(ids, bodies)
             if with_range:
                 d = np.asarray(depth, dtype=np.float32).reshape(tile.height, tile.width)
                 z = (n * f) / (f - (f - n) * d.astype(np.float64))
@@ -348,6 +362,10 @@ class DHRenderer:
             rng = cv2.remap(ratlas, plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                             borderValue=float("nan"))
             rng[~plan.content] = np.nan
+        robot = None
+        if seg:
+            robot = cv2.remap(matlas, plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=0) > 0
         st = self.stats
         st["renders"] += 1
         st["calls"] += len(plan.tiles) + pads
@@ -355,7 +373,7 @@ class DHRenderer:
         st["pixels"] += plan.pixels
         st["t_getcam_s"] += t_gc
         st["t_total_s"] += time.perf_counter() - t_start
-        return LensImage(image, self.masks[i], rng)
+        return LensImage(image, self.masks[i], rng, robot)
 
     def describe(self) -> dict:
         """Planned work per lens (for run summaries and the bench)."""

@@ -41,14 +41,17 @@ class LMServo:
         pre = self.feature.preprocess(images)
         return Linearization(s=self.feature.features(pre), LT=self.feature.interaction_T(pre, ranges))
 
-    def step(self, images, ranges=None) -> ControlStep:
+    def step(self, images, ranges=None, exclude=None) -> ControlStep:
+        """One LM step; ``exclude`` (per lens (H, W) bool or None): pixels left out, e.g. the arm's
+        own links (twin's feature.self_mask)."""
         t0 = time.perf_counter()
         lin = self.linearize(images, ranges)
         e = lin.s - self.s_star
+        keep = self.feature.keep_rows(exclude)  # None: nothing excluded
         t1 = time.perf_counter()
-        H, g = normal_equations(lin.LT, e)
+        H, g = normal_equations(lin.LT, e, keep)
         cond = condition_number(H)
-        v = solve_twist(H, g, self.control, n_rows=e.size)  # raises DegenerateInteraction
+        v = solve_twist(H, g, self.control, n_rows=e.size if keep is None else float(keep.sum()))
         t2 = time.perf_counter()
         return ControlStep(v_rig=v, e=e, cost=float(np.dot(e.astype(np.float64), e)), cond=cond,
                            timings_ms={"feature_L": 1e3 * (t1 - t0), "solve": 1e3 * (t2 - t1)},

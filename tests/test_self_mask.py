@@ -1,0 +1,75 @@
+"""The arm's own links in the lenses: the renderer marks them, every method leaves them out when
+asked, and with the default self-mask small arm displacements near 'ready' converge -- without it
+the same start stops at a false minimum ~8 mm away (the cause: the static-scene L of eqs. 12-15
+does not model how the arm moves in its own images)."""
+
+import numpy as np
+import pytest
+
+import twin.methods as tm
+from twin.analytic import AnalyticBoxWorld, lens_poses
+from twin.apps.run import execute
+from twin.calib import load_rig
+from twin.control import ControlConfig
+from twin.geometry import make_pose, pose_from_tu
+from twin.photometric import FeatureConfig
+from twin.runfile import parse_run
+from twin.world.assembly import open_world
+
+
+def test_renderer_marks_the_arm_and_leaves_the_image_unchanged():
+    rig = load_rig(width=96)
+    with open_world("lab", 0, robot=True, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera) as arm, \
+            open_world("lab", 0, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera) as bare:
+        arm.robot.set_joint_positions(arm.robot.named_configuration("ready"))
+        T = arm.robot.flange_pose()
+        plain, marked, without = arm.render(T), arm.render(T, robot_mask=True), bare.render(T)
+    for a, b, c in zip(plain, marked, without):
+        assert np.array_equal(a.image, b.image) and a.robot_mask is None
+        m = b.robot_mask
+        assert 0.02 < m[a.mask].mean() < 0.5                  # the arm is seen, not everywhere
+        differs = np.abs(a.image - c.image) > 1.0            # where the arm changes the image
+        assert not (differs & a.mask & ~m).any()             # ... it is marked
+        assert differs[m & a.mask].mean() > 0.5
+
+
+@pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm"])
+def test_excluded_pixels_do_not_touch_the_twist(name):
+    """Whatever the images hold inside the excluded region, every method's twist is the same."""
+    rig = load_rig(width=80)
+    world = AnalyticBoxWorld(seed=3)
+    Td = make_pose(t=[0.3, 0.2, 1.3])
+    T = Td @ pose_from_tu([0.05, -0.03, 0.02], [2.0, -1.0, 3.0])
+    des = [a.image for a in world.render(rig.cameras, lens_poses(Td, rig.T_flange_camera))]
+    acq = world.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
+    cur, ranges = [a.image for a in acq], [a.range_m for a in acq]
+    exclude = [np.zeros((80, 80), bool) for _ in range(2)]
+    exclude[0][10:30, 20:45] = True
+    exclude[1][50:70, 5:25] = True
+    m = tm.get(name)
+    noisy = [np.where(x, np.random.default_rng(i).uniform(0, 255, c.shape), c).astype(np.float32)
+             for i, (x, c) in enumerate(zip(exclude, cur))]
+    steps = []
+    for imgs in (cur, noisy):
+        servo = m.build(rig.cameras, rig.T_flange_camera, des, FeatureConfig(), ControlConfig(gain=1.0))
+        steps.append(servo.step(imgs, ranges if m.needs_ranges else None, exclude=exclude))
+    assert np.array_equal(steps[0].v_rig, steps[1].v_rig)
+    assert steps[0].extra["excluded_fraction"] > 0.02 if "excluded_fraction" in steps[0].extra else True
+    servo = m.build(rig.cameras, rig.T_flange_camera, des, FeatureConfig(), ControlConfig(gain=1.0))
+    assert not np.array_equal(servo.step(noisy, ranges if m.needs_ranges else None).v_rig, steps[0].v_rig)
+
+
+def _near_ready(self_mask: bool):
+    doc = {"experiment": "self-mask", "scene": {"name": "lab"}, "plant": {"kind": "arm", "mode": "kinematic"},
+           "displacement": {"t_m": [0.03, 0.02, 0.02], "thetau_deg": [2, -2, 2]}, "methods": ["dhpvs"],
+           "camera": {"width": 160}, "feature": {"self_mask": self_mask}, "control": {"gain": 15.0},
+           "loop": {"max_iterations": 300}}
+    return parse_run(doc, "self-mask test")
+
+
+def test_small_arm_displacement_near_ready_converges_with_the_default_self_mask(tmp_path):
+    s = execute(_near_ready(True), "dhpvs", tmp_path / "mask", record=False, progress=False)
+    assert s.outcome == "converged" and s.final_error.t_norm_mm <= 2.5 and s.final_error.r_norm_deg <= 0.25
+    assert 0.05 < s.extra_final["excluded_fraction"] < 0.6
+    s = execute(_near_ready(False), "dhpvs", tmp_path / "plain", record=False, progress=False)
+    assert s.final_error.t_norm_mm > 5.0, s.final_error         # the arm's false minimum (~7.9 mm)

@@ -87,21 +87,29 @@ def tube_fraction(robot, monitor, T_world_desired, D, qs, tube_m=0.25, tube_deg=
     return ok / max(total, 1)
 
 
-def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200,
-                               tube_m: float = 0.25, tube_deg: float = 15.0, safety=None, scene_seed: int = 0,
-                               stop=None):
-    """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible.
+def find_desired_configurations(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200,
+                                tube_m: float = 0.25, tube_deg: float = 15.0, safety=None, scene_seed: int = 0,
+                                stop=None, top: int = 1) -> list[dict]:
+    """The ``top`` best q* (rad) for a displacement in a scene, best first (see module doc); [] if
+    nothing was feasible. Candidates come from one seeded draw, so the best of ``top = N`` is the
+    q* of ``top = 1`` and the list grows by its tail as N grows.
 
     Args:
         safety: the run's SafetyConfig (default limits if None; the scene's cell box where it sets none).
         scene_seed: the scene's texture seed (the people are left out: the run checks them itself).
         stop: a StopFlag checked between candidates (the search ends early, with the best so far).
+        top: how many configurations to keep.
+
+    Returns:
+        [{q_star_rad, min_manipulability, min_distance_m, tube_fraction, score}], score descending
+        (ties keep the order of the draws).
     """
     from twin.cell import scene_safety
     from twin.plants import _newton_ik
     from twin.safety import SafetyConfig, SafetyMonitor
     from twin.world.assembly import open_world
 
+    top = max(1, int(top))
     with open_world(scene_name, scene_seed, overrides={"people": []}, robot=True) as world:
         scene, robot = world.scene, world.robot
         monitor = SafetyMonitor(robot, scene_safety(safety or SafetyConfig(), scene), obstacles=scene.obstacles,
@@ -112,7 +120,7 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
         base = np.asarray(scene.T_world_base)
         D = pose_from_tu(t_m, thetau_deg)
         rng = np.random.default_rng(seed)
-        best = None
+        kept: list = []  # [(score tuple, q)], best first
         for _ in range(n_samples):
             if stop is not None and stop.is_set():
                 break
@@ -133,15 +141,26 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
             if not ok:
                 continue
             base_score = min(wmin / 0.03, 1.0) + min(dmin / 0.15, 1.0)
-            if best is not None and base_score + 1.0 <= best[0][0]:
-                continue  # cannot win even with the whole tube free: skip the tube's IK
+            if len(kept) >= top and base_score + 1.0 <= kept[-1][0][0]:
+                continue  # cannot enter the list even with the whole tube free: skip the tube's IK
             tube = tube_fraction(robot, monitor, T_star, D, qs, tube_m, tube_deg)
             score = (base_score + tube, wmin, dmin, tube)
-            if best is None or score > best[0]:
-                best = (score, q_star.copy())
-        return None if best is None else {"q_star_rad": best[1], "min_manipulability": best[0][1],
-                                          "min_distance_m": best[0][2], "tube_fraction": best[0][3]}
+            at = next((i for i, (s, _) in enumerate(kept) if score > s), len(kept))
+            if at < top:
+                kept.insert(at, (score, q_star.copy()))
+                del kept[top:]
+        return [{"q_star_rad": q, "min_manipulability": s[1], "min_distance_m": s[2], "tube_fraction": s[3],
+                 "score": s[0]} for s, q in kept]
 
+
+def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, n_samples: int = 200,
+                               tube_m: float = 0.25, tube_deg: float = 15.0, safety=None, scene_seed: int = 0,
+                               stop=None):
+    """Best q* (rad) for a displacement in a scene (see module doc); None if nothing was feasible.
+    The first of :func:`find_desired_configurations`."""
+    best = find_desired_configurations(scene_name, t_m, thetau_deg, seed, n_samples, tube_m, tube_deg, safety,
+                                       scene_seed, stop, top=1)
+    return best[0] if best else None
 
 
 @click.command("plan-desired")
@@ -153,9 +172,11 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
               help="tube half-width around the path (m); 0: off")
 @click.option("--tube-deg", "tube_deg", default=15.0, show_default=True, type=Finite(0.0, 90.0),
               help="tube half-angle around the path (deg); 0: off")
-def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
+@click.option("--top", default=1, show_default=True, type=click.IntRange(1, 100),
+              help="print the N best configurations, and an `uncertain:` prior choosing among them")
+def plan_desired_command(run_file, samples, seed, tube_m, tube_deg, top):
     """Print a desired arm configuration q* (deg) for RUN_FILE's scene, displacement and limits
-    (its safety section and scene seed)."""
+    (its safety section and scene seed); with --top N the N best, as a run file's q* prior."""
     from twin.runfile import load_run
     from twin.servo import StopFlag, stop_on_signals
 
@@ -165,15 +186,26 @@ def plan_desired_command(run_file, samples, seed, tube_m, tube_deg):
         if spec.plant.kind != "arm":
             fail(f"{run_file}: field 'plant.kind': q* is planned for the arm, got {spec.plant.kind!r}")
         with stop_on_signals(stop):
-            res = find_desired_configuration(spec.scene.name, spec.displacement.t_m, spec.displacement.thetau_deg, seed,
-                                             samples, tube_m, tube_deg, safety=spec.safety, scene_seed=spec.scene.seed,
-                                             stop=stop)
+            found = find_desired_configurations(spec.scene.name, spec.displacement.t_m, spec.displacement.thetau_deg,
+                                                seed, samples, tube_m, tube_deg, safety=spec.safety,
+                                                scene_seed=spec.scene.seed, stop=stop, top=top)
     except input_errors() as exc:
         fail(str(exc))
     if stop.is_set():
         click.echo(f"interrupted ({stop.signal_name}): the best of the candidates tried so far", err=True)
-    if res is None:
+    if not found:
         fail(f"{run_file}: no feasible desired configuration in {samples} samples")
-    click.echo(f"desired_joints_deg: {np.round(np.degrees(res['q_star_rad']), 1).tolist()}   "
-               f"# min manipulability {res['min_manipulability']:.3f}, min distance {res['min_distance_m']:.3f} m, "
-               f"tube {res['tube_fraction']:.2f}")
+
+    def line(res):
+        return (f"{(np.round(np.degrees(res['q_star_rad']), 1) + 0.0).tolist()}   # min manipulability "
+                f"{res['min_manipulability']:.3f}, min distance {res['min_distance_m']:.3f} m, tube "
+                f"{res['tube_fraction']:.2f}")
+
+    click.echo(f"desired_joints_deg: {line(found[0])}")
+    if top > 1:
+        click.echo(f"# the {len(found)} best of {samples} candidates (seed {seed}), as the prior of q*:")
+        click.echo("uncertain:")
+        click.echo("  plant.desired_joints_deg:")
+        click.echo("    choice:")
+        for res in found:
+            click.echo(f"      - {line(res)}")

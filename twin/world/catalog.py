@@ -49,13 +49,32 @@ def _deep_merge(a: dict, b: dict) -> dict:
     return out
 
 
+_FILES: dict = {}
+
+
+def _read_scene_file(path: Path) -> dict:
+    """The parsed scene file (a fresh copy), read again only when its size or mtime changed: run
+    files with ``scene.params`` and their priors check the scene many times."""
+    try:
+        st = path.stat()
+        stamp = (st.st_mtime_ns, st.st_size)
+    except OSError:
+        stamp = None
+    hit = _FILES.get(path)
+    if stamp is None or hit is None or hit[0] != stamp:
+        hit = (stamp, read_yaml(path, "scene file", SceneError))
+        if stamp is not None:
+            _FILES[path] = hit
+    return copy.deepcopy(hit[1])
+
+
 def _scene_doc(name: str, chain: tuple = ()) -> tuple[dict, Path]:
     """The scene file's document merged over its ``base`` chain, and the file."""
     known = sorted(q.stem for q in scenes_dir().glob("*.yaml"))
     if not isinstance(name, str) or name not in known:
         raise SceneError(f"unknown scene {show(name)} (known: {', '.join(known)})")
     path = scenes_dir() / f"{name}.yaml"
-    doc = read_yaml(path, "scene file", SceneError)
+    doc = _read_scene_file(path)
     if doc.get("format") != SCENE_FORMAT:
         raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}, got {show(doc.get('format'))}")
     base = doc.pop("base", None)
@@ -83,6 +102,17 @@ def scene_params(name: str, **overrides) -> dict:
         raise located(SceneError, where, exc.field, exc.detail) from None
     doc["name"] = name
     return doc
+
+
+def check_overrides(name: str, overrides: dict) -> None:
+    """Validate a run's overrides of scene ``name`` (a run file's ``scene.params``): FieldError
+    naming the field (relative to the scene file) when the merged parameters are not a scene."""
+    d = mapping(overrides, "")
+    for k in d:
+        if k in FIXED_KEYS:
+            raise FieldError(k, f"a scene field other than {', '.join(FIXED_KEYS)} (they say what the scene is)")
+    doc, _ = _scene_doc(name)
+    validate_scene(_deep_merge(doc, d))
 
 
 def yaw_pose(position, yaw_deg: float = 0.0) -> np.ndarray:
@@ -115,8 +145,11 @@ OBJECT_TYPES = ("box", "cabinet", "machine", "pillar", "crate", "panel", "lamp",
                 "desk", "workbench", "shelf", "rack", "chair", "sofa", "bed", "plant", "glass_panel", "tank")
 MOUNT_TYPES = ("table", "pedestal", "desk", "workbench", "box")
 WALLS = ("north", "south", "east", "west")
-TOP_KEYS = ("format", "name", "description", "base", "floor_z", "max_cell_m", "texture_scale", "shell", "robot_mount",
-            "light", "light_schedule", "cell_box", "free_boxes", "wall_items", "inner_walls", "objects", "people")
+TOP_KEYS = ("format", "name", "description", "base", "floor_z", "max_cell_m", "texture_scale", "texture_detail", "shell",
+            "robot_mount", "light", "light_schedule", "cell_box", "free_boxes", "wall_items", "inner_walls", "objects",
+            "people", "people_phase_seed")
+#: Scene fields a run file's ``scene.params`` may not set (what the scene is, not how it looks).
+FIXED_KEYS = ("format", "name", "base", "description")
 MAX_ITEMS = 500
 #: Scene coordinates stay within this distance of the origin (m).
 EXTENT_M = 1000.0
@@ -171,6 +204,10 @@ def validate_scene(p: dict) -> None:
     number(p.get("floor_z", 0.0), "floor_z", lo=-100.0, hi=100.0, unit="m")
     number(p.get("max_cell_m", 2.0), "max_cell_m", lo=0.05, hi=100.0, unit="m")
     number(p.get("texture_scale", 1.0), "texture_scale", lo=0.0, lo_open=True, hi=100.0)
+    number(p.get("texture_detail", 0.0), "texture_detail", lo=0.0, hi=1.0,
+           unit="0: today's surface spectra, 1: texture version 1's")
+    if p.get("people_phase_seed") is not None:
+        number(p["people_phase_seed"], "people_phase_seed", lo=0, hi=2**63 - 1, integer=True)
     sh = keys(p["shell"], "shell", ("min_m", "max_m", "textures"), ("wall_thickness_m",))
     _box({"min_m": sh["min_m"], "max_m": sh["max_m"]}, "shell")
     number(sh.get("wall_thickness_m", 0.2), "shell.wall_thickness_m", lo=0.0, lo_open=True, hi=10.0, unit="m")

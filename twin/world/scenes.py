@@ -348,6 +348,7 @@ class Scene:
             "params_sha1": hashlib.sha1(json.dumps(self.params, sort_keys=True, default=str).encode()).hexdigest(),
             "texture_version": TEXTURE_VERSION,
             "texture_scale": float(self.params.get("texture_scale", 1.0)),
+            "texture_detail": float(self.params.get("texture_detail", 0.0)),
             "T_world_base": None if self.T_world_base is None else self.T_world_base.tolist(),
             "floor_z": self.floor_z,
             "table_top_z": self.table_top_z,
@@ -375,6 +376,8 @@ class _Builder:
         if not (math.isfinite(self.texture_scale) and self.texture_scale > 0):
             raise SceneError(f"scene {params.get('name')}: field 'texture_scale': expected a positive number, "
                              f"got {params.get('texture_scale')!r}")
+        #: surface detail of every texture (twin.world.textures: 0 today's spectra, 1 version 1's)
+        self.texture_detail = float(params.get("texture_detail", 0.0))
 
     def _h(self, *parts) -> int:
         return zlib.crc32("/".join(str(x) for x in (self.seed, *parts)).encode()) & 0x7FFFFFFF
@@ -387,7 +390,7 @@ class _Builder:
         blur = spec.get("blur_px")
         key = (kind, variant, size, blur)
         if key not in self.textures:
-            path = texture_file(self._h("tex", kind, variant), kind, size, blur)
+            path = texture_file(self._h("tex", kind, variant), kind, size, blur, self.texture_detail)
             self.textures[key] = p.loadTexture(str(path), physicsClientId=self.cid)
             register_texture(self.cid, self.textures[key], path)
         return self.textures[key], float(spec.get("tile_m", 1.0)) * self.texture_scale
@@ -502,6 +505,23 @@ def _box_param(d, field_name, scene) -> tuple:
         raise SceneError(f"scene {scene}: field {field_name!r} needs min_m and max_m") from None
 
 
+def people_phases(params: dict) -> list[float]:
+    """Each person's phase (m along its path at t = 0): the file's ``phase_m``, or, with a
+    ``people_phase_seed``, drawn uniformly over one cycle of the path (a closed loop's length, twice
+    an open path's) from ``numpy.random.Generator(PCG64(seed))``, in the order of the file."""
+    people = params.get("people", []) or []
+    seed = params.get("people_phase_seed")
+    if seed is None:
+        return [float(per.get("phase_m", 0.0)) for per in people]
+    rng = np.random.Generator(np.random.PCG64(int(seed)))
+    out = []
+    for per in people:
+        closed = bool(per.get("closed", True))
+        cycle = PersonPath(tuple(tuple(map(float, q)) for q in per["path_m"]), 1.0, 0.0, closed).length_m
+        out.append(float(rng.uniform(0.0, cycle if closed else 2.0 * cycle)))
+    return out
+
+
 def build_scene(client_id: int, name: str, seed: int = 0, **overrides) -> Scene:
     """Build scene ``name`` in ``client_id`` (headless-safe: DIRECT clients work).
 
@@ -543,12 +563,13 @@ def build_scene(client_id: int, name: str, seed: int = 0, **overrides) -> Scene:
                     (float(corners[:, 0].max()), float(corners[:, 1].max())))
 
     people = {}
-    for per in params.get("people", []) or []:
+    phases = people_phases(params)
+    for per, phase in zip(params.get("people", []) or [], phases):
         obj = {"name": per["name"], "type": "person", "size_m": [0.5, 0.3, 1.75], "position_m": [0, 0],
                "texture": per.get("texture", {})}
         bodies = bld.obj(obj, floor_z)
         path = PersonPath(tuple(tuple(map(float, q)) for q in per["path_m"]), float(per.get("speed_mps", 0.6)),
-                          float(per.get("phase_m", 0.0)), bool(per.get("closed", True)))
+                          phase, bool(per.get("closed", True)))
         people[per["name"]] = (path, bodies)
 
     # The shell last: TinyRenderer draws bodies in creation order and tests depth before shading,

@@ -14,8 +14,15 @@ without mip-mapping, so every texture here is
 * **pre-blurred** with a Gaussian of ``blur_px`` texels (8 by default; done in the Fourier domain);
 * **tileable**: everything is periodic on the texture torus (FFT synthesis, shapes drawn with
   wrapped coordinates, periodic blur), so a texture repeats without seams through UVs > 1;
-* **deterministic**: a pure function of ``(seed, kind, size, blur_px)`` and :data:`TEXTURE_VERSION`
-  (one ``numpy.random.Generator`` seeded from those; no global state).
+* **deterministic**: a pure function of ``(seed, kind, size, blur_px, detail)`` and
+  :data:`TEXTURE_VERSION` (one ``numpy.random.Generator`` seeded from those; no global state).
+
+Surface detail (``detail``, a scene's ``texture_detail``): 0 is the spectra above; 1 is version 1's
+natural-image statistics, every kind with its version-1 luminance slope and pre-blur
+(:data:`V1_SLOPE`, :data:`V1_BLUR_PX`: slopes 0.8 lower, blurs of 2-8 texels); values between
+interpolate both linearly. The generator is otherwise the same, so ``detail = 1`` gives version
+1's textures and ``detail = 0`` takes the code path of before: the same textures bit for bit,
+under the same cache keys.
 
 Textures are cached as PNG files (lossless) under ``$TWIN_CACHE_DIR/textures`` or
 ``~/.cache/twin/textures``, keyed by a hash of the parameters and the version string, written
@@ -37,8 +44,6 @@ import numpy as np
 
 #: Bump when the generator changes: it is part of every cache key.
 TEXTURE_VERSION = "twin-tex-2"
-
-
 @dataclass(frozen=True)
 class TextureKind:
     """Parameters of one texture family.
@@ -101,6 +106,28 @@ KINDS: dict[str, TextureKind] = {
 }
 
 
+#: Version 1's luminance slope and pre-blur (texels) per kind: ``detail = 1``.
+V1_SLOPE = {"wall": 1.25, "ceiling": 1.3, "floor": 1.15, "concrete": 1.1, "wood": 1.2, "fabric": 1.1, "poster": 1.0,
+            "books": 1.2, "metal": 1.2, "glass": 1.35, "foliage": 1.0, "lamp": 1.5, "skin": 1.3, "dark": 1.2}
+V1_BLUR_PX = {"wall": 5.0, "ceiling": 6.0, "floor": 4.0, "concrete": 4.0, "wood": 3.0, "fabric": 3.0, "poster": 3.0,
+              "books": 2.0, "metal": 3.0, "glass": 6.0, "foliage": 2.0, "lamp": 8.0, "skin": 4.0, "dark": 4.0}
+
+
+def detail_params(kind: str, detail: float, blur_px: float | None = None) -> tuple[float, float]:
+    """(luminance slope, pre-blur in texels) of ``kind`` at surface detail ``detail`` in [0, 1]:
+    linear from the kind's own (0) to version 1's (1); an explicit ``blur_px`` is scaled by the
+    same factor as the kind's blur."""
+    d = float(detail)
+    if not (0.0 <= d <= 1.0):
+        raise ValueError(f"detail: expected a number in [0, 1], got {detail!r}")
+    k = KINDS[kind]
+    slope = (1.0 - d) * k.slope + d * V1_SLOPE[kind]
+    blur = (1.0 - d) * k.blur_px + d * V1_BLUR_PX[kind]
+    if blur_px is not None:
+        blur = float(blur_px) * blur / k.blur_px if k.blur_px > 0 else float(blur_px)
+    return slope, blur
+
+
 def _rng(seed: int, kind: str, size: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(kind.encode()), int(size)]))
 
@@ -146,15 +173,17 @@ def _random_color(rng: np.random.Generator) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(float)
 
 
-def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float | None = None) -> np.ndarray:
+def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float | None = None,
+                 detail: float = 0.0) -> np.ndarray:
     """A tileable natural-image-like texture.
 
     Args:
-        seed: any integer; the texture is a pure function of (seed, kind, size, blur_px).
+        seed: any integer; the texture is a pure function of (seed, kind, size, blur_px, detail).
         size: texture side (texels).
         kind: one of :data:`KINDS` (wall, ceiling, floor, concrete, wood, fabric, poster, books,
             metal, glass, foliage, lamp, skin, dark).
         blur_px: Gaussian pre-blur in texels (default: the kind's ``blur_px``).
+        detail: surface detail in [0, 1] (module docstring): 0 the kind's spectrum and blur.
 
     Returns:
         (size, size, 3) uint8 RGB array; row 0 is the top of the image (texture v = 0 in PyBullet
@@ -166,6 +195,9 @@ def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float 
         raise ValueError(f"size must be an integer >= 8, got {size!r}")
     k = KINDS[kind]
     blur = k.blur_px if blur_px is None else float(blur_px)
+    slope = k.slope
+    if detail:
+        slope, blur = detail_params(kind, detail, blur_px)
     rng = _rng(seed, kind, size)
     n = int(size)
     yy, xx = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
@@ -187,7 +219,7 @@ def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float 
         rgb = np.where((yy >= tops)[..., None], band, rgb * 0.45)
 
     # Multi-scale luminance modulation (1/f field).
-    lum = k.lum_std * _spectral_field(rng, n, k.slope, k.aniso)
+    lum = k.lum_std * _spectral_field(rng, n, slope, k.aniso)
 
     # Large soft shapes on the torus: ellipses and rotated rectangles.
     for _ in range(k.n_shapes):
@@ -228,24 +260,28 @@ def cache_dir() -> Path:
     return d
 
 
-def texture_key(seed: int, kind: str, size: int = 512, blur_px: float | None = None) -> str:
-    """Hash of the generator parameters and :data:`TEXTURE_VERSION` (the cache key)."""
+def texture_key(seed: int, kind: str, size: int = 512, blur_px: float | None = None, detail: float = 0.0) -> str:
+    """Hash of the generator parameters and :data:`TEXTURE_VERSION` (the cache key; ``detail`` 0
+    keeps the keys textures had before it existed)."""
     params = {"v": TEXTURE_VERSION, "seed": int(seed), "kind": kind, "size": int(size),
               "blur_px": None if blur_px is None else float(blur_px), "kind_params": repr(KINDS.get(kind))}
+    if detail:
+        params["detail"] = float(detail)
     return hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def texture_file(seed: int, kind: str = "wall", size: int = 512, blur_px: float | None = None) -> Path:
+def texture_file(seed: int, kind: str = "wall", size: int = 512, blur_px: float | None = None,
+                 detail: float = 0.0) -> Path:
     """Path of the cached PNG of :func:`make_texture` (generated on first use).
 
     Safe under concurrency: each writer writes a private temporary file in the cache directory and
     renames it into place atomically; identical contents make the race harmless.
     """
     d = cache_dir()
-    path = d / f"{kind}-s{int(seed)}-{int(size)}-{texture_key(seed, kind, size, blur_px)}.png"
+    path = d / f"{kind}-s{int(seed)}-{int(size)}-{texture_key(seed, kind, size, blur_px, detail)}.png"
     if path.exists():
         return path
-    img = make_texture(seed, size, kind, blur_px)
+    img = make_texture(seed, size, kind, blur_px, detail)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=d)
     os.close(fd)
     try:

@@ -13,6 +13,10 @@ max_cell_m: 2.0            # mesh faces are split into cells of at most this siz
 # tile, so 4 makes surfaces vary over metres rather than decimetres (low-frequency-dominated
 # content; see twin/world/textures.py and the README's "Scene content").
 texture_scale: 4.0
+# Surface detail of every texture, 0..1 (twin/world/textures.py): 0 [default] today's low-frequency
+# spectra; 1 texture version 1's natural-image spectra (slopes 0.8 lower, 2-8 texel blur). With
+# texture_scale 1 and texture_detail 1 a scene has the surfaces of texture version 1.
+# texture_detail: 0.0
 
 shell:                     # the room interior (floor, ceiling, 4 walls)
   min_m: [-3.0, -2.5, 0.0]

@@ -1,6 +1,8 @@
 # Real experiment 5: the lab with four person-sized occluders walking deterministic scripted
 # paths around the robot. A path is a polyline walked at speed_mps from phase_m (m along the
 # path) at t = 0; closed paths loop, open paths go back and forth. Pose = f(t) only.
+# people_phase_seed (an integer, default none) replaces every phase_m by one drawn uniformly over
+# one cycle of its path from that seed (a run file sets it in scene.params).
 format: twin-scene/1
 base: lab
 description: Robot cell with four people walking around the robot (experiment 5)

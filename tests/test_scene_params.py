@@ -79,3 +79,25 @@ def test_scene_overrides_are_checked(over, field):
     with pytest.raises(FieldError) as ei:
         check_overrides("lab_people", over)
     assert ei.value.field == field
+
+
+def test_run_file_scene_params(tmp_path):
+    import yaml
+
+    from twin.runfile import RunFileError, load_run, parse_run, runs_dir
+
+    doc = yaml.safe_load((runs_dir() / "real" / "exp5.yaml").read_text())
+    doc.pop("uncertain", None)
+    doc["scene"]["params"] = {"texture_scale": 2.0, "texture_detail": 0.5, "people_phase_seed": 3}
+    spec = parse_run(doc, "p.yaml")
+    assert spec.scene.overrides() == {"texture_scale": 2.0, "texture_detail": 0.5, "people_phase_seed": 3}
+    assert parse_run(spec.to_doc(), "p.yaml") == spec
+    doc["scene"]["params"] = {"texture_detail": "fine"}
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    with pytest.raises(RunFileError, match=rf"^{p}: field 'scene\.params\.texture_detail': expected a number in \[0, 1\]"):
+        load_run(p)
+    doc["scene"] = {"name": "analytic", "params": {"texture_scale": 2.0}}
+    doc["plant"] = {"kind": "free"}
+    with pytest.raises(RunFileError, match=r"field 'scene\.params': expected no params with the 'analytic' scene"):
+        parse_run(doc, "p.yaml")

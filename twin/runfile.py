@@ -20,9 +20,10 @@ from twin.photometric import METHODS, FeatureConfig
 from twin.realism import SensorConfig
 from twin.safety import SafetyConfig
 from twin.servo import MAX_ITERATIONS, LoopConfig
+from twin.uncertainty import Unknowns, parse_unknowns
 from twin.validate import (FieldError, InputError, choice, from_mapping, join, keys, located, mapping,
                            number, sequence, text, vector)
-from twin.world.catalog import ANALYTIC, SCENE_NAMES
+from twin.world.catalog import ANALYTIC, SCENE_NAMES, check_overrides
 from twin.world.settings import LightOverrides, RenderSettings
 from twin.yamlio import read_yaml
 
@@ -33,7 +34,7 @@ ARM_MODES = ("physics", "kinematic")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
 #: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
 SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "method_options", "camera", "feature",
-            "control", "loop", "render", "safety", "sensor", "events", "seed", "paper")
+            "control", "loop", "render", "safety", "sensor", "events", "seed", "paper", "uncertain")
 #: Keys of the render section: the renderer settings, then the scene light overrides.
 RENDER_KEYS = tuple(f.name for f in dataclasses.fields(RenderSettings) if f.name != "light") + tuple(
     LightOverrides.FILE_KEYS)
@@ -74,19 +75,39 @@ class Displacement:
 
 @dataclass(frozen=True)
 class SceneSpec:
-    """The scene: its name, texture seed, and the light fields the render section sets over it."""
+    """The scene: its name, texture seed, parameters over the scene file's, and the light fields the
+    render section sets over it.
+
+    Attributes:
+        params: scene-file fields deep-merged over the scene's (``texture_scale``,
+            ``texture_detail``, ``people_phase_seed``, ``objects``...; see ``twin/data/scenes/lab.yaml``),
+            plain data, checked as the merged scene file; not with the analytic scene.
+    """
 
     name: str = "lab"
     seed: int = 0
     light: LightOverrides = LightOverrides()
+    params: dict = field(default_factory=dict)
 
     def __post_init__(self):
         choice(self.name, "name", SCENES)
         object.__setattr__(self, "seed", number(self.seed, "seed", lo=0, hi=2**31 - 1, integer=True))
+        params = mapping(self.params, "params")
+        if params:
+            if self.name == ANALYTIC:
+                raise FieldError("params", "no params with the 'analytic' scene (it has no scene file)", params)
+            try:
+                check_overrides(self.name, params)
+            except FieldError as exc:
+                raise FieldError(join("params", exc.field), exc.expected, exc.value) from None
+        object.__setattr__(self, "params", copy.deepcopy(params))
 
     def overrides(self) -> dict:
         """Scene parameter overrides of :func:`twin.world.scenes.build_scene` (plain data)."""
-        return {"light": self.light.to_dict()} if self.light.given() else {}
+        out = copy.deepcopy(self.params)
+        if self.light.given():
+            out["light"] = {**(out.get("light") or {}), **self.light.to_dict()}
+        return out
 
 
 @dataclass(frozen=True)
@@ -172,6 +193,8 @@ class RunSpec:
         events: the scene's light schedule.
         seed: the run's seed (sensor noise).
         paper: what the paper reports per method ({outcome, final_error, note}).
+        uncertain: the fields the twin does not know and their priors (:mod:`twin.uncertainty`;
+            an ordinary run ignores them, ``--ensemble`` samples them).
         source: the file it was read from.
     """
 
@@ -192,6 +215,7 @@ class RunSpec:
     seed: int = 0
     paper: dict = field(default_factory=dict)
     method_options: dict = field(default_factory=dict)
+    uncertain: Unknowns = Unknowns()
     source: str = ""
 
     @property
@@ -213,32 +237,47 @@ class RunSpec:
         if self.camera.calib is not None:
             camera["calib"] = self.camera.calib
         safety = self.safety.to_dict()
+        scene = {"name": self.scene.name, "seed": self.scene.seed}
+        if self.scene.params:
+            scene["params"] = copy.deepcopy(self.scene.params)
         doc = {
-            "experiment": self.experiment, "title": self.title,
-            "scene": {"name": self.scene.name, "seed": self.scene.seed},
+            "experiment": self.experiment, "title": self.title, "scene": scene,
             "plant": plant, "displacement": self.displacement.to_doc(), "methods": list(self.methods),
             "method_options": {m: dataclasses.asdict(o) for m, o in self.method_options.items()},
             "camera": camera, "feature": dataclasses.asdict(self.feature), "control": dataclasses.asdict(self.control),
             "loop": dataclasses.asdict(self.loop), "render": render,
             "safety": {k: v for k, v in safety.items() if v is not None}, "sensor": sensor,
             "events": [{"iteration": e.iteration, "lights": e.lights} for e in self.events],
-            "seed": self.seed, "paper": copy.deepcopy(self.paper),
+            "seed": self.seed, "paper": copy.deepcopy(self.paper), "uncertain": self.uncertain.to_doc(),
         }
-        return {k: doc[k] for k in SECTIONS}
+        return {k: doc[k] for k in SECTIONS if k != "uncertain" or self.uncertain}
 
     def with_fields(self, changes: dict, source: str | None = None) -> "RunSpec":
         """A copy with run-file fields changed, given by their dotted paths (``camera.width``,
-        ``loop.max_iterations``, ``sensor.vignetting_strength``; a whole section by its name),
-        validated exactly as a run file: errors name ``source`` (default: the spec's file)."""
+        ``loop.max_iterations``, ``sensor.vignetting_strength``, ``events.0.iteration`` -- a
+        number indexes a list; a whole section by its name), validated exactly as a run file:
+        errors name ``source`` (default: the spec's file)."""
+        src = source or self.source
         doc = self.to_doc()
         for path, value in changes.items():
             node, parts = doc, str(path).split(".")
-            for p in parts[:-1]:
-                if not isinstance(node.get(p), dict):
-                    node[p] = {}
-                node = node[p]
-            node[parts[-1]] = copy.deepcopy(value)
-        return parse_run(doc, source or self.source)
+            for i, p in enumerate(parts):
+                last = i == len(parts) - 1
+                if isinstance(node, list):
+                    if not (p.isdigit() and int(p) < len(node)):
+                        raise located(RunFileError, src, ".".join(parts[:i + 1]),
+                                      f"no such field ({'.'.join(parts[:i])} is a list of {len(node)} items)")
+                    p = int(p)
+                elif not isinstance(node, dict):
+                    raise located(RunFileError, src, ".".join(parts[:i + 1]),
+                                  f"no such field ({'.'.join(parts[:i])} is a value, not a section)")
+                if last:
+                    node[p] = copy.deepcopy(value)
+                else:
+                    if isinstance(node, dict) and node.get(p) is None:
+                        node[p] = {}
+                    node = node[p]
+        return parse_run(doc, src)
 
     def replace(self, **kw) -> "RunSpec":
         """dataclasses.replace for already-validated parts."""
@@ -323,7 +362,7 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         if exp.startswith(".") or not all(c.isalnum() or c in "._-" for c in exp):
             raise FieldError("experiment", "a name of letters, digits, '.', '_' and '-' (it names directories)", exp)
         title = text(doc.get("title", ""), "title", max_len=300)
-        sc = keys(doc.get("scene", {"name": "lab"}), "scene", ("name",), ("seed",))
+        sc = keys(doc.get("scene", {"name": "lab"}), "scene", ("name",), ("seed", "params"))
         render = keys(doc.get("render"), "render", (), RENDER_KEYS)
         light_doc = {k: v for k, v in render.items() if k in LightOverrides.FILE_KEYS}
         pl = keys(doc.get("plant", {"kind": "arm"}), "plant", ("kind",),
@@ -354,12 +393,17 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
     events = tuple(from_mapping(SceneEvent, ev, source=path, section=f"events[{i}]", error=err)
                    for i, ev in enumerate(events_doc))
     methods = parse_methods(path, doc)
-    return RunSpec(
+    spec = RunSpec(
         experiment=exp, title=title, displacement=section("displacement", Displacement), scene=scene, plant=plant, methods=methods, camera=section("camera", CameraSpec),
         feature=section("feature", FeatureConfig), control=section("control", ControlConfig),
         loop=section("loop", LoopConfig), render=render_settings, safety=section("safety", SafetyConfig),
         sensor=dataclasses.replace(sensor, seed=seed), events=events, seed=seed, paper=paper,
         method_options=parse_method_options(path, doc, methods), source=str(path))
+    if doc.get("uncertain") is not None:
+        unknowns = parse_unknowns(doc["uncertain"], source=path, error=err,
+                                  check=lambda changes: spec.with_fields(changes, str(path)))
+        spec = spec.replace(uncertain=unknowns)
+    return spec
 
 
 def load_run(path) -> RunSpec:

@@ -22,3 +22,38 @@ paper:    # what the paper reports for this experiment, for comparison
   dhpvs: {outcome: local_minimum}
   hpvs-c1: {outcome: local_minimum}
   hpvs-c2: {outcome: local_minimum}
+uncertain:   # what the paper does not give; `twin replay 4 --ensemble K` samples it (docs/ensembles.md)
+  # Vignetting of the camera's output, V = 1 - s (theta / 95.5 deg)^2: from perfect lens-shading
+  # correction (0) to the raw fall-off of a consumer dual fisheye -- Insta360 ONE raw DNG: relative
+  # illumination 0.58-0.71 at 80 deg off axis (Larouche et al., arXiv 2305.07103), s = 0.41-0.60 in this
+  # law. Whether the ONE X2's live stream corrects it in camera is not documented: anything in between.
+  sensor.vignetting_strength: {uniform: [0.0, 0.6]}
+  # Defocus PSF at 160 px per lens (lens MTF, demosaicing, stream compression): the realistic preset's
+  # 0.5 px is an estimate; from a sharp (0.25 px) to a soft (1 px) stream.
+  sensor.defocus_sigma_px: {uniform: [0.25, 1.0]}
+  # Auto-exposure target: 18 % grey is 118 DN in sRGB; cameras bias their metering by ~ +-1/3 EV (100-140 DN).
+  sensor.ae_target_dn: {uniform: [100.0, 140.0]}
+  # Auto-exposure lag: consumer video AE settles in ~0.5-2 s, tau 0.2-0.8 s (preset 0.4 s).
+  sensor.ae_time_constant_s: {uniform: [0.2, 0.8]}
+  # Response of lens c2 relative to c1 (two sensors, two lenses): the preset's 4 % difference is a guess;
+  # 0.92-1.04 spans 8 % darker to 4 % brighter.
+  sensor.lens_gain.1: {uniform: [0.92, 1.04]}
+  # Sensor-noise realisation: a nuisance, one seed per sample.
+  seed: seed
+  # Surface detail of the scene: texture_scale (metres per texture cycle, x tile_m) and texture_detail
+  # (0 today's low-frequency spectra, 1 texture version 1's natural-image spectra) span both texture versions
+  # the scenes have had (today: 4 and 0; version 1: 1 and 1; docs/results.md, "Scene content"). Detail takes
+  # 3 levels and the texture seed 4 values so that the texture cache serves repeated samples (a new texture
+  # set costs ~10 s to generate); texture_scale only tiles, any value costs nothing.
+  scene.params.texture_scale: {uniform: [1.0, 4.0]}
+  scene.params.texture_detail: {choice: [0.0, 0.5, 1.0]}
+  scene.seed: {choice: [0, 1, 2, 3]}
+  # q*: the paper does not give the arm configuration. The 5 best feasible ones of
+  # `twin plan-desired runs/real/exp4.yaml --samples 300 --seed 0 --top 5` (the first is plant.desired_joints_deg).
+  plant.desired_joints_deg:
+    choice:
+      - [-49.9, 11.6, 89.3, 0.0, 79.1, 232.1]
+      - [71.8, 21.5, 88.9, 0.0, 69.7, 228.6]
+      - [7.5, 17.4, 92.7, 0.0, 69.8, 237.0]
+      - [50.0, 6.2, 102.9, 0.0, 70.9, 219.8]
+      - [77.3, 4.1, 103.3, 0.0, 72.7, 257.7]

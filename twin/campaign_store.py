@@ -8,12 +8,25 @@ Tables:
         config_json   the normalised campaign configuration (for ``twin table``: methods,
                       difficulties, the paper's Table I values).
         config_path, name, n_runs, run_order (JSON list of run ids), created_at, twin_version.
+        kind          'campaign' (absent in older databases), 'replay-ensemble' or
+                      'campaign-ensemble' (``--ensemble``; then ``ensemble``: K, seed, design,
+                      the unknowns per experiment).
+        store_format  :data:`STORE_FORMAT` (absent: format 1, the columns up to ``error``).
     runs(run_id PRIMARY KEY, seq, pose, difficulty, method, status, outcome, cs, tl_m, ta_m2,
          cn_mean, cn_start, iterations, final_t_mm, final_r_deg, initial_t_mm, initial_r_deg,
-         wall_time_s, finished_at, summary_json, error)
+         wall_time_s, finished_at, summary_json, error, violation_kind, sample, experiment,
+         unknowns_json)
         status 'done'   the run finished (any servo outcome but 'interrupted'); its full
                         summary.json is in summary_json and the metric columns are filled.
         status 'error'  the run raised (the message is in ``error``); ``--resume`` runs it again.
+        violation_kind  the violation's kind, or null.
+        sample          ensembles: the sample k (1-based) of the design; null in a campaign.
+        experiment      replay ensembles: the run file's experiment (there ``pose`` is 1 and
+                        ``difficulty`` 'real'); null otherwise.
+        unknowns_json   ensembles: the sample's values {field path: value}, JSON.
+
+Format 2 only adds nullable columns: a format-1 database is read as it is (the new columns read as
+null) and gains them, empty, when it is resumed. A database of a later format is refused.
 
 Only the campaign's parent process writes, one transaction per finished run, so a campaign killed
 at any moment keeps every run already finished and never holds a half-written row. Interrupted
@@ -43,6 +56,8 @@ from twin.rundir import json_default
 
 DB_NAME = "results.sqlite"
 LOCK_NAME = ".campaign.lock"
+#: The store's format: 2 added violation_kind, sample, experiment and unknowns_json to runs.
+STORE_FORMAT = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -67,13 +82,19 @@ CREATE TABLE IF NOT EXISTS runs (
     wall_time_s   REAL,
     finished_at   TEXT NOT NULL,
     summary_json  TEXT,
-    error         TEXT
+    error         TEXT,
+    violation_kind TEXT,
+    sample        INTEGER,
+    experiment    TEXT,
+    unknowns_json TEXT
 );
 """
+#: Columns of format 2 beyond format 1's, with their SQL types (all nullable).
+ADDED_COLUMNS = (("violation_kind", "TEXT"), ("sample", "INTEGER"), ("experiment", "TEXT"), ("unknowns_json", "TEXT"))
 
 RUN_COLUMNS = ("run_id", "seq", "pose", "difficulty", "method", "status", "outcome", "cs", "tl_m", "ta_m2", "cn_mean",
                "cn_start", "iterations", "final_t_mm", "final_r_deg", "initial_t_mm", "initial_r_deg", "wall_time_s",
-               "finished_at", "summary_json", "error")
+               "finished_at", "summary_json", "error") + tuple(c for c, _ in ADDED_COLUMNS)
 #: the columns that depend only on the run (not on when or how fast it ran): equal across repeats.
 METRIC_COLUMNS = ("run_id", "status", "outcome", "cs", "tl_m", "ta_m2", "cn_mean", "cn_start", "iterations",
                   "final_t_mm", "final_r_deg", "initial_t_mm", "initial_r_deg")
@@ -123,8 +144,36 @@ def _row_problem(row, summary_reader) -> str | None:
     return None
 
 
+def _format_of(meta: dict) -> int:
+    try:
+        return int(meta.get("store_format", 1))
+    except (TypeError, ValueError):
+        return -1
+
+
+def _check_format(path: Path, meta: dict) -> None:
+    f = _format_of(meta)
+    if not 1 <= f <= STORE_FORMAT:
+        raise CampaignStoreError(f"{path}: a results database of store format {meta.get('store_format')!r}; this twin "
+                                 f"reads formats 1..{STORE_FORMAT} (use the twin that made it)")
+
+
+def _add_columns(conn: sqlite3.Connection) -> None:
+    """Bring a format-1 runs table to the current format (nullable columns only)."""
+    have = {r[1] for r in conn.execute("PRAGMA table_info(runs)").fetchall()}
+    for col, typ in ADDED_COLUMNS:
+        if col not in have:
+            conn.execute(f"ALTER TABLE runs ADD COLUMN {col} {typ}")
+    conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('store_format', ?)", (str(STORE_FORMAT),))
+
+
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
+def _ensemble_columns(sample, experiment, unknowns) -> dict:
+    return {"sample": sample, "experiment": experiment,
+            "unknowns_json": None if unknowns is None else json.dumps(unknowns, default=json_default, sort_keys=True)}
 
 
 class CampaignStore:
@@ -175,6 +224,7 @@ class CampaignStore:
                     conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
                                  (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
                 conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('created_at', ?)", (_now(),))
+                conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES ('store_format', ?)", (str(STORE_FORMAT),))
         except BaseException:
             os.close(fd)
             raise
@@ -199,6 +249,11 @@ class CampaignStore:
         except sqlite3.DatabaseError as exc:
             store.close()
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc}); it is left as it is") from None
+        try:
+            _check_format(path, store.meta())
+        except CampaignStoreError:
+            store.close()
+            raise
         if theirs != config_hash:
             src = store.meta().get("config_path", "?")
             store.close()
@@ -206,12 +261,12 @@ class CampaignStore:
                 f"{path} was made by a different campaign configuration (its config hash {str(theirs)[:12]}… from "
                 f"{src}; this one is {config_hash[:12]}…, which includes --width): resume with the same file and "
                 f"options, or choose another --out directory")
-        if update_meta:
-            with store.conn:
-                store.conn.execute("BEGIN")
-                for k, v in update_meta.items():
-                    store.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                                       (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
+        with store.conn:
+            store.conn.execute("BEGIN")
+            _add_columns(store.conn)
+            for k, v in (update_meta or {}).items():
+                store.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
+                                   (k, v if isinstance(v, str) else json.dumps(v, default=json_default)))
         return store
 
     @classmethod
@@ -227,11 +282,16 @@ class CampaignStore:
         conn.row_factory = sqlite3.Row
         store = cls(path, conn)
         try:
-            store.meta()
+            meta = store.meta()
             store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
         except sqlite3.DatabaseError as exc:
             store.close()
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
+        try:
+            _check_format(path, meta)
+        except CampaignStoreError:
+            store.close()
+            raise
         return store
 
     def close(self) -> None:
@@ -270,7 +330,7 @@ class CampaignStore:
     def rows(self, status: str | None = "done") -> list[dict]:
         """Rows of a status ('done': the whole ones only), in run order."""
         q = "SELECT * FROM runs" + (" WHERE status = ?" if status else "") + " ORDER BY seq"
-        rows = [dict(r) for r in self._query(q, (status,) if status else ())]
+        rows = [{c: None for c, _ in ADDED_COLUMNS} | dict(r) for r in self._query(q, (status,) if status else ())]
         if status == "done":
             bad = {rid for rid, _ in self.invalid_rows()}
             rows = [r for r in rows if r["run_id"] not in bad]
@@ -286,8 +346,10 @@ class CampaignStore:
         return len(self.rows(status))
 
     # -- writing (the campaign's parent process only) ----------------------------------------
-    def record_done(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, summary: RunSummary) -> None:
-        """Commit one finished run (one transaction)."""
+    def record_done(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, summary: RunSummary,
+                    sample: int | None = None, experiment: str | None = None, unknowns: dict | None = None) -> None:
+        """Commit one finished run (one transaction); ``sample``, ``experiment``, ``unknowns``: an
+        ensemble's run."""
         fe, ie = summary.final_error, summary.initial_error
         row = dict(
             run_id=run_id, seq=seq, pose=pose, difficulty=difficulty, method=method, status="done",
@@ -298,6 +360,8 @@ class CampaignStore:
             initial_t_mm=None if ie is None else ie.t_norm_mm, initial_r_deg=None if ie is None else ie.r_norm_deg,
             wall_time_s=summary.wall_time_s, finished_at=_now(),
             summary_json=json.dumps(summary.to_dict(), default=json_default, allow_nan=True), error=None,
+            violation_kind=None if summary.violation is None else summary.violation.kind,
+            **_ensemble_columns(sample, experiment, unknowns),
         )
         self._write(row)
 
@@ -308,10 +372,11 @@ class CampaignStore:
             raise RecordError("no summary")
         return RunSummary.from_dict(json.loads(row["summary_json"]))
 
-    def record_error(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, error: str) -> None:
+    def record_error(self, run_id: str, seq: int, pose: int, difficulty: str, method: str, error: str,
+                     sample: int | None = None, experiment: str | None = None, unknowns: dict | None = None) -> None:
         """Commit a run that raised; ``--resume`` runs it again."""
         self._write(dict(run_id=run_id, seq=seq, pose=pose, difficulty=difficulty, method=method, status="error",
-                         finished_at=_now(), error=error))
+                         finished_at=_now(), error=error, **_ensemble_columns(sample, experiment, unknowns)))
 
     def _write(self, row: dict) -> None:
         cols = [c for c in RUN_COLUMNS if c in row]

@@ -66,12 +66,19 @@ from twin.runfile import RunSpec
 # ---------------------------------------------------------------------------------- expansion
 @dataclass(frozen=True)
 class CampaignRun:
+    """One run of a campaign or an ensemble (``sample``, ``experiment``, ``unknowns``: an
+    ensemble's; ``record``: write a Rerun recording)."""
+
     seq: int
     run_id: str
     pose: int  # 1-based, as the paper's p
     difficulty: str  # 'd1'...
     method: str
     spec: RunSpec
+    sample: int | None = None
+    experiment: str | None = None
+    unknowns: dict | None = None
+    record: bool = False
 
 
 class _FreeSpace:
@@ -235,12 +242,13 @@ def _worker_init(stop_event, ppid: int) -> None:
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
 
 
-def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str) -> RunSummary:
-    """One campaign run in a worker (pool or Ray): :func:`twin.apps.run.execute` without a recording."""
+def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str, record: bool = False) -> RunSummary:
+    """One campaign run in a worker (pool or Ray): :func:`twin.apps.run.execute`, without a
+    recording unless ``record``."""
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
     from twin.apps.run import execute
 
-    return execute(spec, method, Path(out_dir), record=False, stop=_WORKER_STOP, progress=False)
+    return execute(spec, method, Path(out_dir), record=record, stop=_WORKER_STOP, progress=False)
 
 
 # ---------------------------------------------------------------------------------- progress
@@ -311,7 +319,7 @@ class _PoolBackend:
         self.capacity = workers + 1
 
     def submit(self, run: CampaignRun, out_dir: str):
-        return self.ex.submit(run_task, run.run_id, run.spec, run.method, out_dir)
+        return self.ex.submit(run_task, run.run_id, run.spec, run.method, out_dir, run.record)
 
     def wait(self, handles, timeout: float):
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -346,6 +354,10 @@ class _Broken(RuntimeError):
     pass
 
 
+#: ``result()`` of a run whose Ray worker or node died: not finished, not recorded; --resume runs it.
+LOST = "lost"
+
+
 class _RayBackend:
     """The same task on a Ray cluster (``--ray auto|ADDRESS``, or ``local`` for a new local instance)."""
 
@@ -372,20 +384,26 @@ class _RayBackend:
         self.remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
 
     def submit(self, run: CampaignRun, out_dir: str):
-        return self.remote.remote(run.run_id, run.spec, run.method, out_dir)
+        return self.remote.remote(run.run_id, run.spec, run.method, out_dir, run.record)
 
     def wait(self, handles, timeout: float):
         ready, _ = self.ray.wait(list(handles), num_returns=1, timeout=timeout)
         return ready
 
     def result(self, h):
+        """As the pool's; (None, LOST) when the task's worker process or node died (a run that
+        never finished, never recorded: ``--resume`` runs it again)."""
         ray = self.ray
+        ex = ray.exceptions
+        lost = tuple(getattr(ex, n) for n in ("WorkerCrashedError", "NodeDiedError", "ObjectLostError",
+                                               "OwnerDiedError", "LocalRayletDiedError", "RaySystemError")
+                     if hasattr(ex, n))
         try:
             return ray.get(h), None
         except (ray.exceptions.TaskCancelledError,):
             return None, None
-        except ray.exceptions.WorkerCrashedError as exc:
-            return None, f"WorkerCrashedError: {exc}"
+        except lost:
+            return None, LOST
         except ray.exceptions.RayTaskError as exc:
             cause = exc.cause if getattr(exc, "cause", None) is not None else exc
             if isinstance(cause, KeyboardInterrupt):
@@ -416,6 +434,7 @@ class CampaignReport:
     workers: int
     backend: str
     stopped_by: str | None = None
+    n_lost: int = 0  # Ray: runs whose worker or node died (not recorded; --resume runs them)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -442,24 +461,43 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
         A :class:`CampaignReport`.
     """
     from twin import __version__
-    from twin.campaign_store import CampaignStore
-    from twin.servo import StopFlag, stop_on_signals
 
     spec = load_campaign(config)
-    if limit is not None and limit < 1:
-        raise CampaignError(f"--limit: expected a positive integer, got {limit!r}")
-    if workers is not None and workers < 1:
-        raise CampaignError(f"--workers: expected a positive integer, got {workers!r}")
-    if width is not None and width < 8:
-        raise CampaignError(f"--width: expected at least 8 px, got {width!r}")
+    check_options(limit=limit, workers=workers, width=width)
     out = Path(out) if out is not None else Path("out") / "campaign" / spec.name
     runs = expand(spec, width)
     selected = runs[:limit] if limit else runs
-    h = config_hash(spec, width)
-    meta_update = {"config_json": spec.to_dict(), "config_path": str(config), "name": spec.name,
-                   "n_runs": len(runs), "run_order": [r.run_id for r in runs], "twin_version": __version__}
+    meta = {"config_json": spec.to_dict(), "config_path": str(config), "name": spec.name, "kind": "campaign",
+            "n_runs": len(runs), "run_order": [r.run_id for r in runs], "twin_version": __version__}
+    return run_runs(out, runs, selected, config_hash(spec, width), meta, {"width_override": width}, resume=resume,
+                    workers=workers, ray=ray, progress=progress, stop=stop)
+
+
+def check_options(limit=None, workers=None, width=None, error: type[Exception] = CampaignError) -> None:
+    """The numeric options of a campaign or an ensemble, each a one-line error naming the flag."""
+    if limit is not None and limit < 1:
+        raise error(f"--limit: expected a positive integer, got {limit!r}")
+    if workers is not None and workers < 1:
+        raise error(f"--workers: expected a positive integer, got {workers!r}")
+    if width is not None and width < 8:
+        raise error(f"--width: expected at least 8 px, got {width!r}")
+
+
+def run_runs(out: Path, runs: list, selected: list, h: str, meta: dict, create_meta: dict | None = None, *,
+             resume: bool = False, workers: int | None = None, ray: str | None = None, progress: bool | None = None,
+             stop=None) -> CampaignReport:
+    """Run ``selected`` (a subset of ``runs``, in order) into ``out``'s store: skip the finished ones
+    (``resume``, same config hash ``h``), commit each run as it finishes. The engine of campaigns
+    and ensembles: SIGINT / SIGTERM, --resume and the backends behave as the module docstring says.
+
+    Args:
+        meta: the store's meta (written on create, updated on resume); ``create_meta`` only on create.
+    """
+    from twin.campaign_store import CampaignStore
+    from twin.servo import StopFlag, stop_on_signals
+
     if resume:  # check the directory before starting any worker or cluster
-        store = CampaignStore.resume(out, h, meta_update)
+        store = CampaignStore.resume(out, h, meta)
         done = store.done_ids()
     else:
         CampaignStore.check_new(out)
@@ -468,7 +506,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     n_before = len(selected) - len(todo)
     stop = stop or StopFlag()
     t0 = time.perf_counter()
-    n_now = n_err = 0
+    n_now = n_err = n_lost = 0
     backend_name = "ray" if ray else "pool"
     n_workers = workers or (None if ray else (os.cpu_count() or 1))
     backend = None
@@ -477,7 +515,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
             backend = _RayBackend(ray, n_workers) if ray else _PoolBackend(n_workers)
             n_workers = backend.workers
         if store is None:
-            store = CampaignStore.create(out, dict(meta_update, config_hash=h, width_override=width))
+            store = CampaignStore.create(out, dict(meta, config_hash=h, **(create_meta or {})))
     except BaseException:
         if backend is not None:
             backend.close()
@@ -510,12 +548,16 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
                             if not stop.is_set():
                                 stop.set(str(exc))
                             summary = error = None
-                        if error is not None and not stopping:
-                            store.record_error(r.run_id, r.seq, r.pose, r.difficulty, r.method, error)
+                        extra = {"sample": r.sample, "experiment": r.experiment, "unknowns": r.unknowns}
+                        if error is LOST:
+                            n_lost += 1
+                            bar.update(r.run_id, "LOST with its Ray worker or node (not recorded; --resume runs it)")
+                        elif error is not None and not stopping:
+                            store.record_error(r.run_id, r.seq, r.pose, r.difficulty, r.method, error, **extra)
                             n_err += 1
                             bar.update(r.run_id, f"ERROR {error}")
                         elif summary is not None and summary.outcome != "interrupted":
-                            store.record_done(r.run_id, r.seq, r.pose, r.difficulty, r.method, summary)
+                            store.record_done(r.run_id, r.seq, r.pose, r.difficulty, r.method, summary, **extra)
                             n_now += 1
                             bar.update(r.run_id, f"{summary.outcome}, CS {'yes' if summary.converged else 'no'}, "
                                                  f"{summary.iterations} it")
@@ -529,7 +571,29 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
         out_dir=str(out), n_runs=len(runs), n_selected=len(selected), n_done_before=n_before, n_done_now=n_now,
         n_errors=n_err, n_remaining=len(todo) - n_now, wall_time_s=wall,
         runs_per_min=(n_now / wall * 60) if n_now and wall > 0 else None, workers=n_workers or 0,
-        backend=backend_name, stopped_by=stop.signal_name if stop.is_set() else None)
+        backend=backend_name, stopped_by=stop.signal_name if stop.is_set() else None, n_lost=n_lost)
+
+
+def report_line(rep: CampaignReport) -> str:
+    """The one-line account of a campaign or ensemble run."""
+    rate = f"{rep.runs_per_min:.2f} runs/min" if rep.runs_per_min else "-"
+    return (f"{rep.out_dir}: {rep.n_done_before + rep.n_done_now}/{rep.n_selected} runs done "
+            f"({rep.n_done_now} now, {rep.n_done_before} before, {rep.n_errors} errors"
+            + (f", {rep.n_lost} lost" if rep.n_lost else "") + f") in {rep.wall_time_s:.1f} s, "
+            f"{rate}, {rep.workers} {rep.backend} worker{'s' if rep.workers != 1 else ''}")
+
+
+def exit_status(rep: CampaignReport) -> int | None:
+    """The exit code a finished campaign or ensemble ends with (None: 0), after printing why."""
+    if rep.stopped_by:
+        click.echo(f"stopped ({rep.stopped_by}): {rep.n_remaining} runs not finished; continue with --resume", err=True)
+        return 130 if "SIGINT" in rep.stopped_by else 143 if "SIGTERM" in rep.stopped_by else 1
+    if rep.n_lost:
+        click.echo(f"{rep.n_lost} runs lost with a Ray worker or node: continue with --resume", err=True)
+        return 1
+    if rep.n_errors:
+        return 1
+    return None
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -568,12 +632,7 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run):
     except KeyboardInterrupt:  # while expanding or starting the workers: nothing ran yet
         click.echo("interrupted before any run started", err=True)
         sys.exit(130)
-    rate = f"{rep.runs_per_min:.2f} runs/min" if rep.runs_per_min else "-"
-    click.echo(f"{rep.out_dir}: {rep.n_done_before + rep.n_done_now}/{rep.n_selected} runs done "
-               f"({rep.n_done_now} now, {rep.n_done_before} before, {rep.n_errors} errors) in {rep.wall_time_s:.1f} s, "
-               f"{rate}, {rep.workers} {rep.backend} worker{'s' if rep.workers != 1 else ''}")
-    if rep.stopped_by:
-        click.echo(f"stopped ({rep.stopped_by}): {rep.n_remaining} runs not finished; continue with --resume", err=True)
-        sys.exit(130 if "SIGINT" in rep.stopped_by else 143 if "SIGTERM" in rep.stopped_by else 1)
-    if rep.n_errors:
-        sys.exit(1)
+    click.echo(report_line(rep))
+    code = exit_status(rep)
+    if code is not None:
+        sys.exit(code)

@@ -9,6 +9,7 @@ errors reported as ``run.<field>``.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ from typing import Any
 
 from twin.photometric import METHODS
 from twin.runfile import SCENES, RunFileError, RunSpec, parse_method_options, parse_methods, parse_run
+from twin.uncertainty import Prior, Unknown, Unknowns, parse_unknowns
 from twin.validate import FieldError, InputError, choice, from_mapping, keys, located, number, text, vector
 from twin.yamlio import read_yaml
 
@@ -26,6 +28,11 @@ SAMPLER_VERSION = "twin-campaign-sampler/1"
 PAPER_METRICS = ("cs", "tl", "ta", "cn")
 #: Run-file sections a campaign's ``run`` may hold (``calib`` is the run file's camera.calib).
 RUN_SECTIONS = ("camera", "feature", "control", "loop", "render", "safety", "sensor", "calib")
+#: The unknown of a campaign ensemble that is not a run-file field: the seed of the pose sampling.
+POSE_SEED = "campaign.seed"
+#: Scene parameters a campaign's unknowns may set: they change how the scene looks, not where its
+#: bodies are (the pose sampling sees the scene file's geometry).
+CAMPAIGN_SCENE_PARAMS = ("texture_scale", "texture_detail")
 
 
 class CampaignError(InputError):
@@ -112,7 +119,12 @@ class CampaignSpec:
     title: str = ""
     method_options: dict = field(default_factory=dict)  # method -> its options (plain data, as in the file)
     paper: dict = field(default_factory=dict)  # method -> d_k -> {cs, tl, ta, cn} as printed in Table I
+    uncertain: Unknowns = Unknowns()  # run-file paths, and campaign.seed (the pose seed)
     source: str = ""
+
+    def ensemble_unknowns(self) -> Unknowns:
+        """The unknowns ``--ensemble`` samples: the file's, or the pose seed alone."""
+        return self.uncertain or Unknowns((Unknown(POSE_SEED, Prior("seed")),))
 
     def to_dict(self) -> dict:
         """Normalised, JSON-able form (the config hash is computed from it)."""
@@ -124,6 +136,7 @@ class CampaignSpec:
                              for d in self.difficulties},
             "methods": list(self.methods), "run": self.run, "paper": self.paper,
             **({"method_options": self.method_options} if self.method_options else {}),
+            **({"uncertain": self.uncertain.to_doc()} if self.uncertain else {}),
         }
 
 
@@ -131,7 +144,7 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
     """Validate a campaign document (already YAML-loaded); errors name the file and the field."""
     try:
         keys(doc, "", ("campaign", "scene", "n_poses", "seed", "difficulties"), ("title", "poses", "methods", "run",
-                                                                                  "paper", "method_options"))
+                                                                                  "paper", "method_options", "uncertain"))
         name = text(doc["campaign"], "campaign", max_len=48, allow_empty=False)
         if name.startswith(".") or not all(c.isalnum() or c in "._-" for c in name):
             raise FieldError("campaign", "a name of letters, digits, '.', '_' and '-' (it names the runs)", name)
@@ -170,8 +183,38 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
     spec = CampaignSpec(name=name, title=title, scene=sc["name"], scene_seed=scene_seed, n_poses=n_poses, seed=seed,
                         poses=poses, difficulties=tuple(diffs), methods=methods, run=run, paper=paper, source=str(path),
                         method_options=method_options)
-    run_spec(spec, (0.0,) * 6, (0.0,) * 6, "check")  # validates the run settings now
+    check = run_spec(spec, (0.0,) * 6, (0.0,) * 6, "check")  # validates the run settings now
+    if doc.get("uncertain") is not None:
+        spec = dataclasses.replace(spec, uncertain=_unknowns(doc["uncertain"], check, path))
     return spec
+
+
+def _unknowns(doc, check: RunSpec, path) -> Unknowns:
+    """A campaign's ``uncertain:``: run-file field paths (every run of a sample gets the sample's
+    values) and ``campaign.seed``, the pose seed (a seed, or integers)."""
+    def pose_seed(prior):
+        ok = prior.kind == "seed" or (prior.kind == "integer" and prior.args[0] >= 0) or (
+            prior.kind == "choice" and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**63
+                                           for v in prior.args))
+        if not ok:
+            raise FieldError(f"uncertain.{POSE_SEED}", "seed, or integers >= 0 (integer: [a, b] or a choice of them)",
+                             prior.to_doc())
+
+    def run_check(changes):
+        for k in changes:
+            if k.startswith("campaign."):
+                raise CampaignError(f"{path}: field '{k}': expected {POSE_SEED} (the pose seed) or a run-file field")
+            if k.startswith("scene.params.") and k.split(".")[2] not in CAMPAIGN_SCENE_PARAMS:
+                raise CampaignError(f"{path}: field '{k}': expected one of scene.params.{', scene.params.'.join(CAMPAIGN_SCENE_PARAMS)} "
+                                    f"in a campaign (the pose sampling sees the scene file's geometry)")
+            if k == "scene.params":
+                raise CampaignError(f"{path}: field '{k}': expected a single scene parameter (scene.params.<name>)")
+            if k.split(".")[0] in ("plant", "displacement", "events"):
+                raise CampaignError(f"{path}: field '{k}': expected a field the campaign does not set per run "
+                                    f"(plant and displacement come from the pose sampling)")
+        return check.with_fields(changes, str(path))
+
+    return parse_unknowns(doc, source=path, error=CampaignError, check=run_check, reserved={POSE_SEED: pose_seed})
 
 
 def load_campaign(path) -> CampaignSpec:
@@ -217,11 +260,13 @@ def run_spec(spec: CampaignSpec, desired, displacement, run_id: str, width: int 
 
 
 def config_hash(spec: CampaignSpec, width: int | None = None) -> str:
-    """sha256 of everything that determines the runs (not the title or the paper's values; the
-    ``--width`` override is included; ``--limit`` is not: it only selects a prefix)."""
+    """sha256 of everything that determines the runs (not the title, the paper's values or the
+    unknowns, which only ``--ensemble`` samples; the ``--width`` override is included; ``--limit``
+    is not: it only selects a prefix)."""
     d = spec.to_dict()
     d.pop("title")
     d.pop("paper")
+    d.pop("uncertain", None)
     d["width_override"] = width
     d["sampler"] = SAMPLER_VERSION
     return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

@@ -22,6 +22,7 @@ LAZY = {
     "table": "twin.apps.table:table",
     "analyze": "twin.apps.analyze:analyze_command",
     "plan-desired": "twin.apps.plan_desired:plan_desired_command",
+    "ensemble-report": "twin.apps.ensemble_report:ensemble_report_command",
 }
 
 from twin.apps.cliutil import Finite, MethodName, fail, input_errors  # noqa: E402
@@ -75,23 +76,51 @@ def cli():
               help="a registered method, or 'all': the run file's methods")
 @click.option("--width", type=WIDTH, default=None, help="px per lens (default: the run file's)")
 @click.option("--max-iter", type=ITERATIONS, default=None, help="iteration budget (default: the run file's)")
-@click.option("--out", default="out/replay", show_default=True, type=click.Path(file_okay=False))
+@click.option("--out", default=None, type=click.Path(file_okay=False),
+              help="output directory [default: out/replay; with --ensemble: out/ensemble/replay]")
 @click.option("--no-record", is_flag=True, help="skip the Rerun recording")
 @click.option("--preset", type=click.Choice(PRESETS), default=None,
               help="sensor realism preset, replacing the run file's sensor section (the real experiments use "
                    "'realistic')")
 @click.option("--render-workers", type=click.Choice(["0", "2"]), default="0", show_default=True,
               help="2: render the two lenses in two worker processes (the same trajectory as one process)")
-@click.option("--seed", type=SEED, default=None, help="sensor-noise seed (default: the run file's, 0)")
+@click.option("--seed", type=SEED, default=None,
+              help="sensor-noise seed (default: the run file's, 0); with --ensemble: the ensemble's seed [0]")
 @click.option("--renderer", type=click.Choice(RENDERERS), default=None,
               help="tiny: PyBullet's TinyRenderer (default); gl: the same world drawn with OpenGL, ~3x faster, "
                    "the same images but at a few edge pixels (needs pip install 'twin[gl]' and EGL)")
-def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer):
+@click.option("--ensemble", "ensemble_k", type=click.IntRange(1, 4096), default=None, metavar="K",
+              help="K samples of every run file's uncertain: section per (experiment, method) cell, into DIR/results.sqlite "
+                   "(docs/ensembles.md)")
+@click.option("--workers", type=click.IntRange(1, 4096), default=None,
+              help="--ensemble: worker processes (default: CPU count; with --ray: cluster CPUs)")
+@click.option("--ray", "ray_address", default=None, metavar="ADDRESS|auto|local",
+              help="--ensemble: run on a Ray cluster ('auto': the running one; 'local': start one here)")
+@click.option("--resume", is_flag=True, help="--ensemble: continue DIR, skipping its finished runs")
+@click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
+def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer, ensemble_k, workers,
+           ray_address, resume, record):
     """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
+    if ensemble_k is None:
+        for flag, given in (("--workers", workers is not None), ("--ray", ray_address is not None),
+                            ("--resume", resume), ("--record", record)):
+            if given:
+                fail(f"{flag}: only with --ensemble K (a single replay runs its cells one after the other)")
+    elif no_record or render_workers != "0":
+        fail(f"{'--no-record' if no_record else '--render-workers'}: not with --ensemble (ensemble runs record nothing "
+             f"unless --record; each worker renders its lenses itself)")
     try:
-        replay_main(which, method, width, max_iter, out, record=not no_record, preset=preset,
+        if ensemble_k is not None:
+            from twin.apps.ensemble import ensemble_main
+
+            code = ensemble_main(which, method, width, max_iter, out, preset, seed or 0, renderer, ensemble_k, workers,
+                                 ray_address, resume, record)
+            if code:
+                sys.exit(code)
+            return
+        replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record, preset=preset,
                     render_workers=int(render_workers), seed=seed, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))

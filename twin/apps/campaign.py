@@ -41,10 +41,17 @@ floor or ceiling the sign of the vertical component is constrained); pick desire
 leave room both ways (house: ~1.3 m in a 2.6 m high shell).
 
 Run ids are ordered pose-major, then difficulty, then method; ``--limit K`` takes the first K.
+
+``--ensemble K`` (:func:`campaign_ensemble`, :mod:`twin.apps.ensemble`): K samples of the file's
+``uncertain:`` section (by default the pose seed alone), sample k a whole campaign with its own
+pose set, runs ``k<k:03d>-<run id>`` in sample-major order; :func:`run_runs` is the engine of both.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 import os
 import signal
@@ -57,10 +64,11 @@ from typing import Callable
 
 import click
 
-from twin.campaignfile import (CampaignError, CampaignSpec, config_hash, load_campaign,  # noqa: F401 - the campaign's
-                               parse_campaign, run_spec)                                  # file, used with it
+from twin.campaignfile import (POSE_SEED, CampaignError, CampaignSpec, config_hash,  # noqa: F401 - the campaign's
+                               load_campaign, parse_campaign, run_spec)                # file, used with it
 from twin.records import RunSummary
-from twin.runfile import RunSpec
+from twin.runfile import RunFileError, RunSpec
+from twin.uncertainty import DESIGN_VERSION
 
 
 # ---------------------------------------------------------------------------------- expansion
@@ -596,6 +604,88 @@ def exit_status(rep: CampaignReport) -> int | None:
     return None
 
 
+# ---------------------------------------------------------------------------------- ensembles
+#: Bump when an ensemble's expansion changes (part of every ensemble's config hash).
+ENSEMBLE_VERSION = "twin-ensemble/1"
+MAX_K = 4096
+
+
+class EnsembleError(RunFileError):
+    """An ensemble that cannot be made (no unknowns, a bad flag); one line naming the file or flag."""
+
+
+def check_k(k) -> int:
+    """The number of samples of ``--ensemble``."""
+    if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= MAX_K:
+        raise EnsembleError(f"--ensemble: expected a number of samples in 1..{MAX_K}, got {k!r}")
+    return k
+
+
+def expand_campaign(spec: CampaignSpec, k: int, seed: int = 0, width: int | None = None, record: bool = False,
+                    space=None) -> list[CampaignRun]:
+    """The runs of a campaign ensemble: sample k's pose set and unknowns, the whole campaign each."""
+    check_k(k)
+    unknowns = spec.ensemble_unknowns()
+    samples = unknowns.design(k, seed)
+    own = space is None
+    space = space or free_space(spec)
+    runs: list[CampaignRun] = []
+    try:
+        for i, smp in enumerate(samples):
+            spec_k = dataclasses.replace(spec, seed=int(smp.values.get(POSE_SEED, spec.seed)))
+            changes = {p: v for p, v in smp.values.items() if p != POSE_SEED}
+            resolved: dict = {}
+            for r in expand(spec_k, width, space):
+                key = id(r.spec)  # the methods of a (pose, difficulty) share one spec
+                if key not in resolved:
+                    resolved[key] = r.spec.with_fields(changes, spec.source) if changes else r.spec
+                runs.append(CampaignRun(len(runs), f"k{i + 1:03d}-{r.run_id}", r.pose, r.difficulty, r.method,
+                                        resolved[key], sample=i + 1, unknowns=smp.values, record=record))
+    finally:
+        if own:
+            space.close()
+    return runs
+
+
+def campaign_ensemble_hash(spec: CampaignSpec, seed: int, width: int | None) -> str:
+    blob = {"kind": "campaign-ensemble", "version": ENSEMBLE_VERSION, "design": DESIGN_VERSION, "seed": int(seed),
+            "campaign": config_hash(spec, width), "unknowns": spec.ensemble_unknowns().to_doc()}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def campaign_ensemble(config, k: int, out=None, *, seed: int = 0, width=None, workers=None, ray=None,
+                      resume: bool = False, record: bool = False, progress=None, stop=None):
+    """Run a campaign ensemble (K pose sets and unknowns) into ``out``; returns the report."""
+    from twin import __version__
+
+    spec = load_campaign(config)
+    check_options(workers=workers, width=width, error=CampaignError)
+    out = Path(out) if out is not None else Path("out") / "ensemble" / spec.name
+    runs = expand_campaign(spec, k, seed, width, record)
+    ens = {"k": k, "seed": int(seed), "design": DESIGN_VERSION, "version": ENSEMBLE_VERSION,
+           "unknowns": spec.ensemble_unknowns().to_doc(),
+           "pose_seeds": sorted({(r.sample, r.unknowns.get(POSE_SEED, spec.seed)) for r in runs})}
+    meta = {"kind": "campaign-ensemble", "name": spec.name, "config_json": spec.to_dict(), "ensemble": ens,
+            "config_path": str(config), "n_runs": len(runs), "run_order": [r.run_id for r in runs],
+            "twin_version": __version__}
+    return run_runs(out, runs, runs, campaign_ensemble_hash(spec, seed, width), meta, {"width_override": width},
+                    resume=resume, workers=workers, ray=ray, progress=progress, stop=stop)
+
+
+def finish_ensemble(rep, out, png: bool = True) -> int | None:
+    """After an ensemble: write its report and print its summary (when it was not stopped: a
+    stopped one is reported by `twin ensemble-report DIR`), the run line; the exit code."""
+    from twin.apps.ensemble_report import build_report
+
+    if rep.n_done_before + rep.n_done_now and not rep.stopped_by:
+        summary = build_report(out, png=png)
+        click.echo("\n" + summary)
+    click.echo(report_line(rep))
+    if rep.stopped_by:
+        click.echo(f"the finished runs so far: twin ensemble-report {out}", err=True)
+    return exit_status(rep)
+
+
 # ---------------------------------------------------------------------------------- CLI
 @click.command()
 @click.argument("config", type=click.Path(dir_okay=False))
@@ -607,11 +697,34 @@ def exit_status(rep: CampaignReport) -> int | None:
 @click.option("--ray", "ray_address", default=None, metavar="ADDRESS|auto|local",
               help="run on a Ray cluster ('auto': the running one; 'local': start one here) [extra twin[ray]]")
 @click.option("--dry-run", is_flag=True, help="print the expanded runs and exit")
-def campaign(config, workers, width, limit, out, resume, ray_address, dry_run):
+@click.option("--ensemble", "ensemble_k", type=click.IntRange(1, 4096), default=None, metavar="K",
+              help="K samples of the file's uncertain: section (default: the pose seed alone), each a whole campaign "
+                   "(docs/ensembles.md)")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="--ensemble: the ensemble's seed")
+@click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
+def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, ensemble_k, seed, record):
     """Run the campaign CONFIG (e.g. runs/sim/table1.yaml) into DIR/results.sqlite."""
     from twin.campaign_store import CampaignStoreError
     from twin.apps.cliutil import fail, input_errors
 
+    if ensemble_k is not None and (limit is not None or dry_run):
+        fail(f"{'--limit' if limit is not None else '--dry-run'}: not with --ensemble")
+    if ensemble_k is None and (seed or record):
+        fail(f"{'--seed' if seed else '--record'}: only with --ensemble K")
+    if ensemble_k is not None:
+        try:
+            rep = campaign_ensemble(config, ensemble_k, out, seed=seed, width=width, workers=workers, ray=ray_address,
+                                    resume=resume, record=record)
+            code = finish_ensemble(rep, rep.out_dir)
+        except (CampaignError, CampaignStoreError, *input_errors()) as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            click.echo("interrupted before any run started", err=True)
+            sys.exit(130)
+        if code:
+            sys.exit(code)
+        return
     try:
         if dry_run:
             spec = load_campaign(config)

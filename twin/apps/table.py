@@ -243,6 +243,11 @@ def build_table(out_dir, png: bool = True) -> str:
     out_dir = Path(out_dir)
     with CampaignStore.open_read(out_dir) as store:
         meta = store.meta()
+        if meta.get("kind", "campaign") != "campaign":
+            from twin.campaign_store import CampaignStoreError
+
+            raise CampaignStoreError(f"{out_dir / 'results.sqlite'}: an ensemble ({meta.get('kind')}), not one campaign: "
+                                     f"`twin ensemble-report {out_dir}` tables it")
         rows = store.rows("done")
         errors = store.rows("error")
         invalid = store.invalid_rows()

@@ -1,0 +1,348 @@
+"""Ensembles (`twin replay --ensemble K`, `twin campaign --ensemble K`, `twin ensemble-report`): the
+runs are the design's samples, the same file and seed give the same table, SIGINT / a SIGKILLed
+worker / a Ray node killed mid-ensemble lose no finished run and --resume finishes the rest with
+every run exactly once, identical to an uninterrupted ensemble; bad input is one line.
+
+Everything runs the analytic scene at W = 32 with 30 iterations (16 runs per ensemble, ~10 s on 2
+cores); the Ray test starts a real two-node cluster on this machine (skipped without Ray).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from twin.apps.ensemble import expand_replay, experiment_seed, replay_ensemble
+from twin.apps.ensemble_report import build_report, load_cells, outcome_class
+from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
+from twin.cli import cli
+from twin.runfile import load_run
+
+REPO = Path(__file__).resolve().parent.parent
+K = 8
+N_RUNS = 2 * K
+DOC = {
+    "experiment": "ens",
+    "scene": {"name": "analytic", "seed": 1},
+    "plant": {"kind": "free", "desired_pose": {"t_m": [0.0, 0.0, 1.5], "thetau_deg": [0.0, 90.0, 0.0]}},
+    "displacement": {"t_m": [0.15, -0.1, 0.05], "thetau_deg": [5.0, -4.0, 8.0]},
+    "methods": ["dhpvs", "hpvs-c1"],
+    "camera": {"width": 32},
+    "control": {"gain": 15.0},
+    "loop": {"max_iterations": 30},
+    "sensor": {"preset": "realistic"},
+    "paper": {"dhpvs": {"outcome": "converged"}, "hpvs-c1": {"outcome": "local_minimum"}},
+    "uncertain": {
+        "sensor.vignetting_strength": {"uniform": [0.0, 0.6]},
+        "displacement.t_m.0": {"uniform": [0.0, 1.2]},
+        "feature.blur_sigma_px": {"choice": [0.5, 1.0, 2.0]},
+        "seed": "seed",
+    },
+}
+#: what must be equal between two ensembles of the same file and seed (not timings).
+COLUMNS = METRIC_COLUMNS + ("sample", "experiment", "unknowns_json", "violation_kind")
+
+
+def write(d: Path, doc=DOC, name="ens.yaml") -> Path:
+    p = d / name
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return p
+
+
+def rows(out) -> dict:
+    with sqlite3.connect(Path(out) / "results.sqlite") as c:
+        got = c.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE status = 'done' ORDER BY seq").fetchall()
+    return {r[0]: r for r in got}
+
+
+def n_rows(out) -> int:
+    db = Path(out) / "results.sqlite"
+    if not db.exists():
+        return 0
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
+            return c.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+    except sqlite3.OperationalError:
+        return 0
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted ensemble, 2 pool workers: (run file, out dir, report)."""
+    d = tmp_path_factory.mktemp("ens")
+    f = write(d)
+    rep = replay_ensemble([load_run(f)], K, d / "out", seed=5, workers=2, progress=False)
+    return f, d / "out", rep
+
+
+# ------------------------------------------------------------------------------ the runs
+def test_runs_are_the_design_samples(reference):
+    f, out, rep = reference
+    assert (rep.n_done_now, rep.n_errors, rep.n_remaining, rep.stopped_by) == (N_RUNS, 0, 0, None)
+    spec = load_run(f)
+    samples = spec.uncertain.design(K, experiment_seed(5, "ens"))
+    got = rows(out)
+    # sample-major order, both methods of a sample on the same unknowns
+    assert list(got) == [f"ens-k{k:03d}-{m}" for k in range(1, K + 1) for m in ("dhpvs", "hpvs-c1")]
+    with CampaignStore.open_read(out) as st:
+        done = st.rows()
+    for r in done:
+        s = samples[r["sample"] - 1].values
+        assert json.loads(r["unknowns_json"]) == s
+        summary = CampaignStore.summary(r)
+        cfg = summary.configuration
+        assert cfg["seed"] == s["seed"] and cfg["sensor"]["config"]["vignetting_strength"] == s["sensor.vignetting_strength"]
+        assert cfg["displacement"]["t_m"][0] == s["displacement.t_m.0"]
+        assert cfg["feature"]["blur_sigma_px"] == s["feature.blur_sigma_px"]
+        assert (out / "runs" / r["run_id"] / "summary.json").is_file()
+        assert not (out / "runs" / r["run_id"] / "recording.rrd").exists()
+    # the unknowns matter here: not every run ends the same way
+    assert len({outcome_class(r) for r in done}) > 1
+
+
+def test_report_counts_and_intervals(reference):
+    _, out, _ = reference
+    text = build_report(out)
+    for name in ("ensemble.md", "cells.csv", "sensitivity.csv", "runs.csv", "outcomes.png", "sensitivity-ens.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "outcomes.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    meta, cells, done, _ = load_cells(out)
+    assert [c.key for c in cells] == [("ens", "dhpvs"), ("ens", "hpvs-c1")] and all(c.n == K for c in cells)
+    csv_rows = [ln.split(",") for ln in (out / "cells.csv").read_text().splitlines()]
+    head = csv_rows[0]
+    for c, row in zip(cells, csv_rows[1:]):
+        k = sum(1 for r in done if r["method"] == c.key[1] and outcome_class(r) == "converged")
+        assert float(row[head.index("p_converged")]) == pytest.approx(k / K)
+        assert sum(float(row[head.index(f"p_{cls}")]) for cls in
+                   ("converged", "violation", "local_minimum", "max_iterations", "degenerate")) == pytest.approx(1.0)
+    assert "Over the 2 cells the paper reports" in text and "Jeffreys-smoothed" in text
+    assert "| ens dhpvs | 8 |" in text and "moves it most" in text
+    sens = (out / "sensitivity.csv").read_text().splitlines()
+    # every unknown with a design dimension, per cell, one line per bin: 4 + 4 + 3 bins; seeds are not binned
+    assert len(sens) == 1 + 2 * (4 + 4 + 3) and not any(",seed," in ln for ln in sens)
+    assert build_report(out, png=False) == text
+
+
+# ------------------------------------------------------------------------------ kill, resume, determinism
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d.name))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """The process-pool workers among ``pid``'s children (not multiprocessing's resource tracker)."""
+    out = []
+    for c in _children(pid):
+        try:
+            cmd = (Path("/proc") / str(c) / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "spawn_main" in cmd and "resource_tracker" not in cmd:
+            out.append(c)
+    return out
+
+
+def _cli(args, out: Path, after_rows: int, kill):
+    """Run `python -m twin.cli ARGS`; once ``after_rows`` more rows are in, call kill(proc)."""
+    before = n_rows(out)
+    proc = subprocess.Popen([sys.executable, "-m", "twin.cli", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    try:
+        t0 = time.monotonic()
+        while n_rows(out) < before + after_rows:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() - t0 < 90, "the ensemble made no progress"
+            time.sleep(0.05)
+        kill(proc)
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, stdout, stderr
+
+
+def test_sigint_and_sigkilled_worker_then_resume_give_the_uninterrupted_ensemble(reference, tmp_path):
+    f, out_ref, _ = reference
+    ref = rows(out_ref)
+    out = tmp_path / "killed"
+    base = ["replay", str(f), "--seed", "5", "--workers", "2", "--out", str(out)]
+    # SIGINT while the first K/2 samples run: the runs in progress end, nothing half-written
+    rc, _, err = _cli(base + ["--ensemble", str(K // 2)], out, 3, lambda p: p.send_signal(signal.SIGINT))
+    assert rc == 130 and "continue with --resume" in err and "Traceback" not in err, err
+    n1 = n_rows(out)
+    assert 3 <= n1 < K
+    # --resume with a larger K extends the same design; SIGKILL one pool worker mid-run
+    def kill_worker(p):
+        workers = _pool_workers(p.pid)
+        assert workers, "no pool worker to kill"
+        os.kill(workers[0], signal.SIGKILL)
+
+    rc, _, err = _cli(base + ["--ensemble", str(K), "--resume"], out, 3, kill_worker)
+    assert rc == 1 and "worker process died" in err and "continue with --resume" in err, err
+    n2 = n_rows(out)
+    assert n1 + 3 <= n2 < N_RUNS, "the test ensemble is too short to interrupt"
+    got = rows(out)
+    assert all(got[k] == ref[k] for k in got)  # what was committed before each kill is whole and right
+    rep = replay_ensemble([load_run(f)], K, out, seed=5, workers=1, resume=True, progress=False)
+    assert (rep.n_done_before, rep.n_done_now, rep.n_remaining) == (n2, N_RUNS - n2, 0)
+    got = rows(out)
+    assert list(got) == list(ref) and got == ref  # every run exactly once, identical to the uninterrupted one
+    # same file + seed -> the same table (worker counts, interruptions and K's growth change nothing)
+    assert build_report(out, png=False) == build_report(out_ref, png=False)
+    assert (out / "cells.csv").read_text() == (out_ref / "cells.csv").read_text()
+    assert (out / "sensitivity.csv").read_text() == (out_ref / "sensitivity.csv").read_text()
+
+
+def test_ray_two_node_cluster_same_rows_and_a_killed_node_loses_nothing(reference, tmp_path):
+    pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    f, out_ref, _ = reference
+    ref = rows(out_ref)
+    out = tmp_path / "ray"
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        node = cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        args = ["replay", str(f), "--ensemble", str(K), "--seed", "5", "--ray", cluster.address, "--workers", "2",
+                "--out", str(out)]
+        rc, stdout, err = _cli(args, out, 4, lambda p: cluster.remove_node(node, allow_graceful=False))
+        assert rc in (0, 1) and "Traceback" not in err, err
+        if rc == 1:  # runs that were on the killed node: lost, not recorded, --resume runs them
+            assert "lost with a Ray worker or node" in err and "LOST" in stdout, (stdout, err)
+        got = rows(out)
+        assert 4 <= len(got) and all(got[k] == ref[k] for k in got)
+        rc, stdout, err = _cli(args + ["--resume"], out, 0, lambda p: None)
+        assert rc == 0, err
+    finally:
+        cluster.shutdown()
+    got = rows(out)
+    assert list(got) == list(ref) and got == ref  # row for row the process pool's
+
+
+# ------------------------------------------------------------------------------ campaigns
+CAMPAIGN = {
+    "campaign": "tinyens", "scene": {"name": "analytic", "seed": 1}, "n_poses": 2, "seed": 7,
+    "poses": {"height_m": [1.0, 2.0], "clearance_m": 0.8, "start_clearance_m": 0.3, "min_separation_m": 0.5},
+    "difficulties": {"d1": {"t_range_m": [0.0, 0.33], "r_range_deg": [0.0, 7.5]},
+                     "d2": {"t_range_m": [0.66, 1.0], "r_range_deg": [15.0, 22.5]}},
+    "methods": ["dhpvs", "hpvs-c1"],
+    "run": {"camera": {"width": 32}, "control": {"gain": 15.0}, "loop": {"max_iterations": 20}},
+    "paper": {"dhpvs": {"d1": {"cs": 100}, "d2": {"cs": 88}}, "hpvs-c1": {"d1": {"cs": 88}, "d2": {"cs": 71}}},
+    "uncertain": {"campaign.seed": "seed", "sensor.vignetting_strength": {"uniform": [0.0, 0.6]}},
+}
+
+
+def test_campaign_ensemble_draws_a_pose_set_per_sample(tmp_path):
+    from twin.apps.campaign import expand
+    from twin.apps.campaign import campaign_ensemble, expand_campaign
+    from twin.campaignfile import load_campaign
+
+    cfg = write(tmp_path, CAMPAIGN, "c.yaml")
+    spec = load_campaign(cfg)
+    runs = expand_campaign(spec, 2, seed=1)
+    assert len(runs) == 2 * 2 * 2 * 2 and runs[0].run_id == "k001-p01-d1-dhpvs" and runs[-1].run_id == "k002-p02-d2-hpvs-c1"
+    samples = spec.ensemble_unknowns().design(2, 1)
+    import dataclasses
+
+    for k, smp in enumerate(samples, start=1):
+        own = expand(dataclasses.replace(spec, seed=smp.values["campaign.seed"]))
+        mine = [r for r in runs if r.sample == k]
+        assert [r.run_id for r in mine] == [f"k{k:03d}-{r.run_id}" for r in own]
+        assert [r.spec.plant.desired_pose for r in mine] == [r.spec.plant.desired_pose for r in own]
+        assert {r.spec.sensor.vignetting_strength for r in mine} == {smp.values["sensor.vignetting_strength"]}
+    assert runs[0].spec.plant.desired_pose != runs[8].spec.plant.desired_pose  # two different pose sets
+    rep = campaign_ensemble(cfg, 2, tmp_path / "out", seed=1, workers=2, progress=False)
+    assert rep.n_done_now == 16
+    text = build_report(tmp_path / "out", png=False)
+    assert "Table I over pose sets" in text and "| DHPVS | d1 | 4 |" in text and "pose sets" in text
+    res = CliRunner().invoke(cli, ["table", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "an ensemble (campaign-ensemble)" in res.output
+
+
+# ------------------------------------------------------------------------------ bad input
+def test_bad_input_is_one_line(reference, tmp_path):
+    f, out_ref, _ = reference
+    runner = CliRunner()
+    res = runner.invoke(cli, ["replay", str(f), "--workers", "2"])
+    assert res.exit_code == 2 and "--workers: only with --ensemble K" in res.output
+    res = runner.invoke(cli, ["replay", str(f), "--ensemble", "2", "--no-record"])
+    assert res.exit_code == 2 and "--no-record: not with --ensemble" in res.output
+    plain = copy.deepcopy(DOC)
+    plain.pop("uncertain")
+    res = runner.invoke(cli, ["replay", str(write(tmp_path, plain, "plain.yaml")), "--ensemble", "2"])
+    assert res.exit_code == 2 and "plain.yaml: field 'uncertain': expected the unknowns to sample" in res.output
+    res = runner.invoke(cli, ["replay", str(f), "--ensemble", "0"])
+    assert res.exit_code == 2 and "--ensemble" in res.output
+    res = runner.invoke(cli, ["replay", str(f), "--ensemble", "2", "--seed", "6", "--resume", "--out", str(out_ref)])
+    assert res.exit_code == 2 and "different campaign configuration" in res.output
+    res = runner.invoke(cli, ["replay", str(f), "--ensemble", "2", "--seed", "5", "--out", str(out_ref)])
+    assert res.exit_code == 2 and "already exists: pass --resume" in res.output
+    res = runner.invoke(cli, ["campaign", str(REPO / "runs/sim/table1.yaml"), "--seed", "3"])
+    assert res.exit_code == 2 and "--seed: only with --ensemble K" in res.output
+    res = runner.invoke(cli, ["table", str(out_ref)])
+    assert res.exit_code == 2 and "twin ensemble-report" in res.output
+    res = runner.invoke(cli, ["ensemble-report", str(tmp_path / "nowhere")])
+    assert res.exit_code == 2 and "no results database" in res.output
+    for r in (res,):
+        assert "Traceback" not in r.output
+
+
+def test_store_format_1_is_read_and_upgraded_and_later_formats_refused(tmp_path):
+    """A database of the first store format (no ensemble columns) reads as it is and gains the
+    columns when resumed; one of a later format is refused in one line."""
+    old = tmp_path / "old"
+    old.mkdir()
+    with sqlite3.connect(old / "results.sqlite") as c:
+        c.executescript("""
+            CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+            CREATE TABLE runs (run_id TEXT PRIMARY KEY, seq INTEGER NOT NULL, pose INTEGER NOT NULL,
+                difficulty TEXT NOT NULL, method TEXT NOT NULL, status TEXT NOT NULL, outcome TEXT, cs INTEGER,
+                tl_m REAL, ta_m2 REAL, cn_mean REAL, cn_start REAL, iterations INTEGER, final_t_mm REAL,
+                final_r_deg REAL, initial_t_mm REAL, initial_r_deg REAL, wall_time_s REAL, finished_at TEXT NOT NULL,
+                summary_json TEXT, error TEXT);
+            INSERT INTO meta VALUES ('config_hash', 'abc');
+            INSERT INTO runs (run_id, seq, pose, difficulty, method, status, finished_at, error)
+                VALUES ('p01-d1-dhpvs', 0, 1, 'd1', 'dhpvs', 'error', 'then', 'boom');
+        """)
+    with CampaignStore.open_read(old) as st:
+        (r,) = st.rows("error")
+        assert r["sample"] is None and r["unknowns_json"] is None and r["error"] == "boom"
+    with CampaignStore.resume(old, "abc") as st:
+        assert st.meta()["store_format"] == 2
+    with sqlite3.connect(old / "results.sqlite") as c:
+        cols = {row[1] for row in c.execute("PRAGMA table_info(runs)")}
+        assert {"sample", "experiment", "unknowns_json", "violation_kind"} <= cols
+        c.execute("INSERT OR REPLACE INTO meta VALUES ('store_format', '3')")
+    with pytest.raises(CampaignStoreError, match="store format 3; this twin reads formats 1..2"):
+        CampaignStore.open_read(old)
+
+
+def test_expansion_needs_unknowns_and_valid_k(tmp_path):
+    from twin.apps.campaign import EnsembleError
+
+    spec = load_run(write(tmp_path))
+    with pytest.raises(EnsembleError, match="--ensemble: expected a number of samples"):
+        expand_replay([spec], 0)
+    a, b = expand_replay([spec], 3, seed=2), expand_replay([spec], 3, seed=2)
+    assert [(r.run_id, r.spec, r.unknowns) for r in a] == [(r.run_id, r.spec, r.unknowns) for r in b]
+    assert [r.unknowns for r in expand_replay([spec], 3, seed=3)] != [r.unknowns for r in a]

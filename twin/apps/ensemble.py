@@ -1,0 +1,131 @@
+"""Ensembles: every (experiment, method) cell run over K samples of what the twin does not know.
+
+``twin replay {1..6|all|PATH} --ensemble K`` samples each run file's ``uncertain:`` section
+(:mod:`twin.uncertainty`) K times and runs every method of the file on every sample (the methods of
+a sample share it: their outcomes are compared on the same unknowns). ``twin campaign FILE
+--ensemble K`` does the same for a campaign (:func:`twin.apps.campaign.campaign_ensemble`): sample
+k draws its own pose set (``campaign.seed``) and the file's other unknowns, and expands into the
+whole campaign. Each run is an ordinary run
+(``DIR/runs/<run id>/summary.json``, no recording unless ``--record``); every finished run is one
+row of ``DIR/results.sqlite`` (:mod:`twin.campaign_store`, the campaign's engine
+:func:`twin.apps.campaign.run_runs`: process pool or Ray, SIGINT / SIGTERM, ``--resume``).
+
+Samples: experiment e's design is ``Unknowns.design(K, seed')`` with ``seed' =
+SeedSequence([S, crc32(e)])``'s first word (S the ensemble seed, ``--seed``), so the experiments'
+samples are independent; a campaign's design uses S itself. Run order, sample-major so that a
+partial ensemble covers every cell evenly::
+
+    replay:   for k = 1..K: for each run file: for each method: run '<experiment>-k<k:03d>-<method>'
+    campaign: for k = 1..K: the campaign of sample k, run 'k<k:03d>-p<p:02d>-d<d>-<method>'
+
+K is not part of the config hash: the first K samples of a design do not depend on K, so
+``--resume`` with a larger K adds samples to an ensemble and keeps every finished run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from twin.apps.campaign import (ENSEMBLE_VERSION, CampaignRun, EnsembleError, check_k, check_options, finish_ensemble,
+                                run_runs)
+from twin.runfile import RunSpec, load_run
+from twin.uncertainty import DESIGN_VERSION, Unknowns
+
+
+def experiment_seed(seed: int, experiment: str) -> int:
+    """The design seed of one experiment of a replay ensemble of seed ``seed``."""
+    return int(np.random.SeedSequence([int(seed), zlib.crc32(experiment.encode())]).generate_state(1)[0])
+
+
+def expand_replay(specs: list[RunSpec], k: int, seed: int = 0, method: str = "all",
+                  record: bool = False) -> list[CampaignRun]:
+    """The runs of a replay ensemble, in the module docstring's order."""
+    check_k(k)
+    designs = []
+    for spec in specs:
+        if not spec.uncertain:
+            raise EnsembleError(f"{spec.source}: field 'uncertain': expected the unknowns to sample (the run file "
+                                f"declares none; docs/ensembles.md)")
+        methods = spec.methods if method == "all" else (method,)
+        base = spec.replace(uncertain=Unknowns())
+        designs.append((spec, base, methods, spec.uncertain.design(k, experiment_seed(seed, spec.experiment))))
+    runs: list[CampaignRun] = []
+    for i in range(k):
+        for spec, base, methods, samples in designs:
+            values = samples[i].values
+            run_spec = base.with_fields(values, spec.source)
+            for m in methods:
+                runs.append(CampaignRun(len(runs), f"{spec.experiment}-k{i + 1:03d}-{m}", 1, "real", m, run_spec,
+                                        sample=i + 1, experiment=spec.experiment, unknowns=values, record=record))
+    return runs
+
+
+def replay_hash(specs: list[RunSpec], seed: int, method: str) -> str:
+    """sha256 of what determines a replay ensemble's runs (each run file as resolved, with its
+    unknowns; the seed; the method filter) -- not K, nor the titles or the paper's values."""
+    docs = []
+    for s in specs:
+        d = s.to_doc()
+        d.pop("title")
+        d.pop("paper")
+        docs.append(d)
+    blob = {"kind": "replay-ensemble", "version": ENSEMBLE_VERSION, "design": DESIGN_VERSION, "seed": int(seed),
+            "method": method, "runs": docs}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+
+
+def replay_ensemble(specs: list[RunSpec], k: int, out, *, seed: int = 0, method: str = "all", workers=None,
+                    ray=None, resume: bool = False, record: bool = False, progress=None, stop=None):
+    """Run a replay ensemble into ``out``; returns the :class:`twin.apps.campaign.CampaignReport`."""
+    from twin import __version__
+
+    check_options(workers=workers, error=EnsembleError)
+    runs = expand_replay(specs, k, seed, method, record)
+    experiments = [{"experiment": s.experiment, "run_file": s.source, "title": s.title,
+                    "methods": list(s.methods if method == "all" else (method,)), "paper": s.paper,
+                    "unknowns": s.uncertain.to_doc(), "design_seed": experiment_seed(seed, s.experiment)}
+                   for s in specs]
+    ens = {"k": k, "seed": int(seed), "design": DESIGN_VERSION, "version": ENSEMBLE_VERSION, "experiments": experiments}
+    meta = {"kind": "replay-ensemble", "name": "replay-ensemble", "config_json": ens, "ensemble": ens,
+            "config_path": ", ".join(s.source for s in specs), "n_runs": len(runs),
+            "run_order": [r.run_id for r in runs], "twin_version": __version__}
+    return run_runs(Path(out), runs, runs, replay_hash(specs, seed, method), meta, resume=resume, workers=workers,
+                    ray=ray, progress=progress, stop=stop)
+
+
+def ensemble_main(which, method, width, max_iter, out, preset, seed, renderer, k, workers, ray, resume, record,
+                  progress=None) -> int | None:
+    """`twin replay WHICH --ensemble K ...`: run, report, and the exit code (None: 0)."""
+    changes = {}
+    if width is not None:
+        changes["camera.width"] = width
+    if max_iter is not None:
+        changes["loop.max_iterations"] = max_iter
+    if preset is not None:
+        changes["sensor"] = {"preset": preset}
+    if renderer is not None:
+        changes["render.renderer"] = renderer
+    specs = load_specs(which, changes)
+    out = Path(out) if out is not None else Path("out") / "ensemble" / "replay"
+    try:
+        rep = replay_ensemble(specs, k, out, seed=seed, method=method, workers=workers, ray=ray, resume=resume,
+                              record=record, progress=progress)
+    except KeyboardInterrupt:  # while expanding or starting the workers: nothing ran yet
+        import click
+
+        click.echo("interrupted before any run started", err=True)
+        return 130
+    return finish_ensemble(rep, out)
+
+
+def load_specs(which: str, changes: dict) -> list[RunSpec]:
+    """The run files of ``which`` (1..6, all, a path) with the command line's changes applied."""
+    from twin.apps.replay import resolve_runs
+
+    specs = [load_run(p) for p in resolve_runs(which)]
+    return [s.with_fields(changes) if changes else s for s in specs]

@@ -100,7 +100,7 @@ def cli():
 @click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
 def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer, ensemble_k, workers,
            ray_address, resume, record):
-    """Replay real experiment WHICH (1..6, 'all' or a run-file PATH) and print paper vs twin."""
+    """Replay real experiment WHICH (1..6, a list such as 1,5,6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
     if ensemble_k is None:

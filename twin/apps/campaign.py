@@ -388,7 +388,7 @@ class _RayBackend:
             self.started = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers or cpus
-        self.capacity = self.workers
+        self.capacity = self.workers + 1  # one run queued ahead, as the pool: no CPU waits for the next submit
         self.remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
 
     def submit(self, run: CampaignRun, out_dir: str):

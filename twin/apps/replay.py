@@ -14,13 +14,18 @@ from twin.servo import StopFlag, stop_on_signals
 
 
 def resolve_runs(which: str) -> list[Path]:
-    """'1'..'6', 'all' or a path -> run files."""
+    """'1'..'6', a list of them ('1,5,6'), 'all' or a path -> run files."""
     real = runs_dir() / "real"
     if which == "all":
         return [real / f"exp{i}.yaml" for i in range(1, 7)]
+    if "," in which and all(w.strip().isdigit() for w in which.split(",")):
+        out = [p for w in which.split(",") for p in resolve_runs(w.strip())]
+        if len(set(out)) != len(out):
+            raise RunFileError(f"experiment: expected distinct experiments, got {which!r}")
+        return out
     if which.isdigit():
         if not 1 <= int(which) <= 6:
-            raise RunFileError(f"experiment: expected 1..6, 'all' or a run-file path, got {which!r}")
+            raise RunFileError(f"experiment: expected 1..6, a list of them (1,5,6), 'all' or a run-file path, got {which!r}")
         return [real / f"exp{int(which)}.yaml"]
     p = Path(which)
     if not p.exists():

@@ -346,3 +346,23 @@ def test_expansion_needs_unknowns_and_valid_k(tmp_path):
     a, b = expand_replay([spec], 3, seed=2), expand_replay([spec], 3, seed=2)
     assert [(r.run_id, r.spec, r.unknowns) for r in a] == [(r.run_id, r.spec, r.unknowns) for r in b]
     assert [r.unknowns for r in expand_replay([spec], 3, seed=3)] != [r.unknowns for r in a]
+
+
+def test_report_tables_with_only_seeds_or_no_variation():
+    """Cells whose unknowns are all seeds (a campaign's pose seed alone) or whose samples all end
+    alike name why no unknown is ranked."""
+    from twin.apps.ensemble_report import Cell, ranking_table, sensitivity
+    from twin.uncertainty import parse_unknowns
+
+    def row(cs, outcome, i):
+        return {"run_id": f"r{i}", "outcome": outcome, "cs": cs, "violation_kind": None, "final_t_mm": 1.0,
+                "final_r_deg": 0.1, "unknowns_json": json.dumps({"campaign.seed": i, "x.y": i / 10})}
+
+    seeds = Cell(("m", "d1"), "seeds only", parse_unknowns({"campaign.seed": "seed"}, source="t"),
+                 rows=[row(1, "converged", 0), row(0, "local_minimum", 1)])
+    same = Cell(("m", "d2"), "all alike", parse_unknowns({"x.y": {"uniform": [0, 1]}}, source="t"),
+                rows=[row(1, "converged", 0), row(1, "converged", 1)])
+    sens = {c.key: sensitivity(c) for c in (seeds, same)}
+    assert sens[seeds.key] == [] and sens[same.key][0].eta2 == 0.0
+    text = ranking_table([seeds, same], sens)
+    assert "only seeds vary" in text and "every sample converged" in text

@@ -108,9 +108,10 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
                             ("--resume", resume), ("--record", record)):
             if given:
                 fail(f"{flag}: only with --ensemble K (a single replay runs its cells one after the other)")
-    elif no_record or render_workers != "0":
-        fail(f"{'--no-record' if no_record else '--render-workers'}: not with --ensemble (ensemble runs record nothing "
-             f"unless --record; each worker renders its lenses itself)")
+    elif no_record:
+        fail("--no-record: not with --ensemble (ensemble runs record nothing unless --record)")
+    elif render_workers != "0":
+        fail("--render-workers: not with --ensemble (each ensemble worker renders its own lenses)")
     try:
         if ensemble_k is not None:
             from twin.apps.ensemble import ensemble_main

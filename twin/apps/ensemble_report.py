@@ -291,6 +291,9 @@ def ranking_table(cells: list[Cell], sens: dict) -> str:
         if y.min() == y.max():
             lines.append(f"| {c.label} | {y.mean():.2f} | – (every sample {'converged' if y[0] else 'failed'}) | – |")
             continue
+        if not s:
+            lines.append(f"| {c.label} | {y.mean():.2f} | – (only seeds vary: no unknown with a range to bin) | – |")
+            continue
         top = s[0]
         bins = ", ".join(f"{lab}: {k}/{n}" for lab, k, n in zip(top.labels, top.k, top.n) if n)
         nxt = "; ".join(f"{x.path} {x.eta2:.2f} (p {x.p_value:.2f})" for x in s[1:3])
@@ -531,7 +534,8 @@ def build_report(out_dir, png: bool = True) -> str:
         summary += [text, ""]
     else:
         cfg = meta.get("config_json") or {}
-        summary += ["**Table I over pose sets** (each sample: its own 17 poses and unknowns)", "",
+        summary += [f"**Table I over pose sets** (each sample: its own {cfg.get('n_poses')} desired poses, their starts "
+                    f"and the other unknowns)", "",
                     table1(cells, cfg.get("methods", []), list(cfg.get("difficulties") or {})), ""]
     summary += ["**Which unknown moves P(converged) most** (eta², the between-bin share of the converged "
                 "indicator's variance; permutation p)", "", ranking_table(cells, sens), ""]

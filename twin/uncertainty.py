@@ -376,8 +376,13 @@ def permutation_p(y, groups, n_perm: int = 2000, seed: int = 0) -> float:
     if obs <= 0:
         return 1.0
     rng = np.random.Generator(np.random.PCG64(seed))
-    hits = sum(correlation_ratio(rng.permutation(y), groups) >= obs - 1e-12 for _ in range(n_perm))
-    return (hits + 1) / (n_perm + 1)
+    onehot = np.eye(len(np.unique(groups)))[np.unique(np.asarray(groups), return_inverse=True)[1]]
+    counts = onehot.sum(axis=0)
+    perms = np.stack([rng.permutation(y) for _ in range(n_perm)])
+    m = y.mean()
+    between = (((perms @ onehot) / counts - m) ** 2 * counts).sum(axis=1)
+    eta2 = between / float(((y - m) ** 2).sum())
+    return (int((eta2 >= obs - 1e-12).sum()) + 1) / (n_perm + 1)
 
 
 __all__ = ["Prior", "Unknown", "Unknowns", "Sample", "parse_prior", "parse_unknowns", "wilson", "correlation_ratio",

@@ -12,8 +12,9 @@ from twin.world import textures
 from twin.world.catalog import check_overrides, scene_params
 from twin.validate import FieldError
 
-#: sha1 of make_texture(5, 64, kind).tobytes() and texture_key(5, kind, 64) with the generator as it was
-#: before the detail parameter existed, and with texture version 1's generator (TEXTURE_VERSION twin-tex-1).
+#: Pinned: sha1 of make_texture(5, 64, kind).tobytes() and texture_key(5, kind, 64) at detail 0 (today's
+#: textures and cache keys, which detail must not change), and the sha1 texture version 1's generator
+#: (TEXTURE_VERSION twin-tex-1) gives, which detail 1 must reproduce.
 BEFORE = {"wall": ("7a8d80474b506add906d84e39926a1d9c9cf7e39", "bdd129af1d4c16b8"),
           "poster": ("635554e35ea94e782abc2c06eff24ee8cfede281", "6e95aadc4d66a33d"),
           "metal": ("b166fc46f739130aa808f48d0d8f22f085abdfdb", "a1eb535d4f8f11f7")}

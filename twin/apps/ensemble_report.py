@@ -245,7 +245,7 @@ def cells_table(cells: list[Cell], replay: bool) -> str:
     head += (["paper", "P(paper's outcome)"] if replay else []) + ["modal", "final error, converged (median [10–90 %])"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in cells:
-        kinds = ", ".join(f"{k} {v}" for k, v in c.kinds().items())
+        kinds = ", ".join(f"{k} {v}/{c.n}" for k, v in c.kinds().items())
         row = [c.label, str(c.n), _p(c.count("converged"), c.n),
                _p(c.count("violation"), c.n) + (f" ({kinds})" if kinds else ""),
                _p(c.count("local_minimum"), c.n), _p(c.count("max_iterations"), c.n)]

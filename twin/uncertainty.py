@@ -45,7 +45,7 @@ KINDS = ("uniform", "integer", "normal", "choice", "seed")
 #: Seeds are drawn in [0, SEED_MAX].
 SEED_MAX = 2**31 - 1
 MAX_UNKNOWNS = 64
-MAX_CHOICES = 1000
+MAX_CHOICES = 100
 #: Run-file sections no prior may cover (what a run is, not what it does not know).
 FIXED_SECTIONS = ("experiment", "title", "methods", "method_options", "paper", "uncertain")
 _PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|[0-9]+))*$")

@@ -315,7 +315,11 @@ class CampaignStore:
 
     def _write(self, row: dict) -> None:
         cols = [c for c in RUN_COLUMNS if c in row]
-        with self.conn:
-            self.conn.execute("BEGIN IMMEDIATE")
-            self.conn.execute(f"INSERT OR REPLACE INTO runs({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                              [row[c] for c in cols])
+        try:
+            with self.conn:
+                self.conn.execute("BEGIN IMMEDIATE")
+                self.conn.execute(f"INSERT OR REPLACE INTO runs({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                                  [row[c] for c in cols])
+        except sqlite3.Error as exc:
+            raise CampaignStoreError(f"{self.path}: cannot record run {row['run_id']}: {exc} (the runs recorded so "
+                                     f"far are kept; continue with --resume)") from None

@@ -17,7 +17,7 @@ from typing import Any
 
 from twin.photometric import METHODS
 from twin.runfile import SCENES, RunFileError, RunSpec, parse_method_options, parse_methods, parse_run
-from twin.validate import FieldError, InputError, choice, from_mapping, keys, located, number, text, vector
+from twin.validate import FieldError, InputError, choice, from_mapping, keys, located, mapping, number, text, vector
 from twin.yamlio import read_yaml
 
 #: bump when the expansion algorithm changes (part of the config hash: old results are not resumed).
@@ -153,14 +153,18 @@ def parse_campaign(doc: Any, path="<campaign>") -> CampaignSpec:
             diffs.append(Difficulty(k, _range(d["t_range_m"], f"difficulties.{k}.t_range_m", hi=10.0),
                                     _range(d["r_range_deg"], f"difficulties.{k}.r_range_deg", hi=180.0)))
         run = keys(doc.get("run"), "run", (), RUN_SECTIONS)
+        for k, v in run.items():
+            if k == "calib":
+                text(v, "run.calib", max_len=4096, allow_empty=False)
+            else:
+                mapping(v, f"run.{k}")
         run = json.loads(json.dumps(run))  # plain data (hashable as JSON)
-        paper = keys(doc.get("paper"), "paper", (), METHODS)
-        for m, per in paper.items():
-            keys(per, f"paper.{m}", (), [d.name for d in diffs])
-            for dk, vals in per.items():
-                keys(vals, f"paper.{m}.{dk}", (), PAPER_METRICS)
-                for mk, v in vals.items():
-                    number(v, f"paper.{m}.{dk}.{mk}", lo=0.0, hi=1e6)
+        paper = {}
+        for m, per in keys(doc.get("paper"), "paper", (), METHODS).items():
+            paper[m] = {}
+            for dk, vals in keys(per, f"paper.{m}", (), [d.name for d in diffs]).items():
+                paper[m][dk] = {mk: number(v, f"paper.{m}.{dk}.{mk}", lo=0.0, hi=1e6)
+                                for mk, v in keys(vals, f"paper.{m}.{dk}", (), PAPER_METRICS).items()}
     except FieldError as exc:
         raise located(CampaignError, path, exc.field, exc.detail) from None
     poses = from_mapping(PoseSampling, doc.get("poses"), source=path, section="poses", error=CampaignError)

@@ -302,8 +302,9 @@ def _paper(path, doc) -> dict:
         entry = {"outcome": p["outcome"]}
         if "final_error" in p:
             fe = keys(p["final_error"], f"paper.{m}.final_error", ("t_mm", "r_deg"))
-            entry["final_error"] = {"t_mm": list(vector(fe["t_mm"], f"paper.{m}.final_error.t_mm", 3)),
-                                    "r_deg": list(vector(fe["r_deg"], f"paper.{m}.final_error.r_deg", 3))}
+            entry["final_error"] = {
+                "t_mm": list(vector(fe["t_mm"], f"paper.{m}.final_error.t_mm", 3, lo=-1e5, hi=1e5, unit="mm")),
+                "r_deg": list(vector(fe["r_deg"], f"paper.{m}.final_error.r_deg", 3, lo=-360.0, hi=360.0, unit="deg"))}
         if "note" in p:
             entry["note"] = text(p["note"], f"paper.{m}.note", max_len=500)
         out[m] = entry

@@ -295,8 +295,14 @@ def run_loop(
             violation=violation, reason=reason, wall_time_s=time.perf_counter() - t0,
             timings_ms={k: 1e3 * v / n for k, v in {**totals, **sub}.items()},
         )
-        for s in sinks:
-            s.on_end(result)
+        first = None
+        for s in sinks:                 # every sink closes its outputs, even if another one fails
+            try:
+                s.on_end(result)
+            except BaseException as exc:  # noqa: BLE001 - re-raised below, after the others
+                first = first or exc
+        if first is not None:
+            raise first
     return result
 
 

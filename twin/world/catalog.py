@@ -274,6 +274,7 @@ def validate_scene(p: dict) -> None:
     for i, per in enumerate(people):
         f = f"people[{i}]"
         keys(per, f, ("name", "path_m"), ("closed", "speed_mps", "phase_m", "texture"))
+        text(per["name"], f"{f}.name", max_len=59, allow_empty=False)
         path = sequence(per["path_m"], f"{f}.path_m", min_len=2, max_len=1000)
         pts = [_coords(q, f"{f}.path_m[{j}]", 2) for j, q in enumerate(path)]
         if all(q == pts[0] for q in pts):

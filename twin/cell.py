@@ -115,6 +115,76 @@ class Cell:
         """Move the rig by the twist ``v_rig`` (rig frame) for one frame period (default the run's)."""
         return self.plant.step(v_rig, self.spec.loop.frame_period_s if dt is None else dt, iteration)
 
+    def reset(self, desired_pose=None, displacement=None, seed: int | None = None) -> None:
+        """Start again without rebuilding the world: the desired acquisition taken anew, the plant
+        at the start, the sensor back at its first frame. A free rig may take a new desired pose
+        and displacement (each a :class:`~twin.runfile.Displacement` or six numbers t_m, then
+        thetau_deg), checked as :func:`open_cell` checks them; ``seed`` replaces the run's seed
+        (sensor noise). ``spec`` and the poses follow.
+
+        Raises:
+            StartError: a pose the run cannot use (the cell is left as it was).
+            ValueError: a new desired pose or displacement for an arm (its q* and q0 come from
+                the run file: open a new cell).
+        """
+        from twin.runfile import Displacement
+
+        spec, arm = self.spec, self.spec.plant.kind == "arm"
+        if arm and (desired_pose is not None or displacement is not None):
+            raise ValueError("an arm cell keeps the desired configuration and start it was opened with: open a new cell")
+
+        def pose6(v):
+            if isinstance(v, Displacement):
+                return v
+            v = [float(x) for x in np.asarray(v, dtype=float).ravel()]
+            if len(v) != 6:
+                raise ValueError(f"expected six numbers (t_m[3], thetau_deg[3]), got {len(v)}")
+            return Displacement(tuple(v[:3]), tuple(v[3:]))
+
+        plant_spec = spec.plant if desired_pose is None else dataclasses.replace(spec.plant,
+                                                                                 desired_pose=pose6(desired_pose))
+        disp = spec.displacement if displacement is None else pose6(displacement)
+        seed = spec.seed if seed is None else int(seed)
+        spec = spec.replace(plant=plant_spec, displacement=disp, seed=seed,
+                            sensor=dataclasses.replace(spec.sensor, seed=seed))
+        T_des, T_start = self.T_world_desired, self.T_world_start
+        if not arm:
+            if desired_pose is not None:
+                T_des = pose_from_tu(plant_spec.desired_pose.t_m, plant_spec.desired_pose.thetau_deg)
+            T_start = T_des @ pose_from_tu(disp.t_m, disp.thetau_deg)
+            if isinstance(self.world, AnalyticWorld):
+                _check_analytic_poses(spec, self.world.room, T_des, T_start)
+            else:
+                _check_free_poses(spec, self.scene, T_des, T_start)
+        sensor = _sensor(spec, self.rig)
+        if self.scene is not None:
+            self.scene.set_time(DESIRED_TIME_S)
+        if arm:
+            self.robot.set_joint_positions(np.asarray(self.q_desired))
+        raw = self.world.render(T_des, -1, None, self.with_range, self.self_mask)
+        if self.scene is not None:
+            self.scene.set_time(0.0)
+        if arm:
+            self.plant.reset(np.asarray(self.q_start))
+        else:
+            self.plant.reset(T_start)
+        self.spec, self.sensor, self.T_world_desired, self.T_world_start = spec, sensor, T_des, T_start
+        self.desired_images = [a.image for a in sensor.desired(raw)]
+        self.desired_ranges = [a.range_m for a in raw] if self.with_range else None
+        if self.self_mask:
+            self.desired_robot_masks = [a.robot_mask for a in raw]
+
+    def scene_view(self) -> dict:
+        """What a 3D view can draw of the world, as plain data built once per call:
+        ``{"scene": name, "meshes": [...], "people": {name: {"path", "floor_z"}}}`` with the
+        meshes of :meth:`twin.world.scenes.Scene.visual_meshes` (the analytic room: its walls)
+        and each person's path (``path.pose_xy_yaw(t_s)``: where it stands at scene time t)."""
+        if isinstance(self.world, AnalyticWorld):
+            return {"scene": ANALYTIC, "meshes": self.world.visual_meshes(), "people": {}}
+        sc = self.scene
+        return {"scene": sc.name, "meshes": sc.visual_meshes(),
+                "people": {n: {"path": path, "floor_z": float(sc.floor_z)} for n, (path, _) in sc.people.items()}}
+
     def close(self) -> None:
         self.world.close()
 
@@ -142,6 +212,16 @@ class AnalyticWorld:
         poses = [np.asarray(T_world_rig, float) @ T for T in self.rig.T_flange_camera]
         return [self.room.render_lens(c, T) if lenses is None or i in lenses else LensImage.blank(c)
                 for i, (c, T) in enumerate(zip(self.rig.cameras, poses))]
+
+    def visual_meshes(self) -> list[dict]:
+        """The room's walls as one inward-facing mesh in mid grey (the texture's mean)."""
+        from twin.world.meshes import box_mesh
+
+        lo, hi = self.room.lo, self.room.hi
+        V, I, _, N = box_mesh(0.5 * (hi - lo), 0.5 * (lo + hi))
+        return [{"name": "room", "vertices": V.astype(np.float32), "normals": (-N).astype(np.float32),
+                 "triangles": I.reshape(-1, 3)[:, ::-1].astype(np.uint32), "rgb": (128, 128, 128),
+                 "T_world_body": np.eye(4), "person": None}]
 
     def close(self) -> None:
         pass
@@ -183,10 +263,7 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
     T_world_desired = (pose_from_tu(dp.t_m, dp.thetau_deg) if dp is not None
                        else make_pose(R_WORLD_RIG_DEFAULT, 0.5 * (room.lo + room.hi)))
     T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
-    for name, T in (("desired", T_world_desired), ("start", T_world_start)):
-        if not room.contains(T[:3, 3], 0.2):
-            raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the "
-                             f"analytic room with 0.2 m clearance")
+    _check_analytic_poses(spec, room, T_world_desired, T_world_start)
     # the room's walls are the workspace: leaving it (less 5 cm) is a violation, not a crash
     plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + 0.05, cell_box_max=room.hi - 0.05)
     sensor = _sensor(spec, rig)
@@ -195,6 +272,26 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
                 desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
                 T_world_start=T_world_start, lenses=lenses, with_range=with_range,
                 describe={"scene": ANALYTIC, "seed": spec.scene.seed})
+
+
+def _check_analytic_poses(spec, room, T_world_desired, T_world_start) -> None:
+    for name, T in (("desired", T_world_desired), ("start", T_world_start)):
+        if not room.contains(T[:3, 3], 0.2):
+            raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the "
+                             f"analytic room with 0.2 m clearance")
+
+
+def _check_free_poses(spec, scene, T_world_desired, T_world_start) -> None:
+    """A free rig's desired and start poses inside the cell box, clear of every obstacle."""
+    box = scene.cell_box
+    for name, T in (("desired", T_world_desired), ("start", T_world_start)):
+        p = T[:3, 3]
+        if np.any(p < box[0]) or np.any(p > box[1]):
+            raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is outside the cell "
+                             f"box of scene '{spec.scene.name}' {np.asarray(box).round(3).tolist()}")
+        if scene.clearance(p) < FREE_CLEARANCE_M:
+            raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is inside or "
+                             f"within {100 * FREE_CLEARANCE_M:g} cm of an obstacle of scene '{spec.scene.name}'")
 
 
 def _check_gl(spec):
@@ -284,14 +381,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
             T_world_start = plant.rig_pose()  # IK-exact to 0.1 mm / 0.01 deg
         else:
             box = scene.cell_box
-            for name, T in (("desired", T_world_desired), ("start", T_world_start)):
-                p = T[:3, 3]
-                if np.any(p < box[0]) or np.any(p > box[1]):
-                    raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is outside the cell "
-                                     f"box of scene '{spec.scene.name}' {np.asarray(box).round(3).tolist()}")
-                if scene.clearance(p) < FREE_CLEARANCE_M:
-                    raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is inside or "
-                                     f"within {100 * FREE_CLEARANCE_M:g} cm of an obstacle of scene '{spec.scene.name}'")
+            _check_free_poses(spec, scene, T_world_desired, T_world_start)
             plant = FreeFlyingPlant(T_world_start, box[0], box[1])
 
         describe = {

@@ -101,6 +101,33 @@ def texture_path(client_id: int, texture_id: int) -> Path | None:
     return _TEXTURES.get((int(client_id), int(texture_id)))
 
 
+def mean_rgb(path) -> tuple[int, int, int]:
+    """The mean colour (sRGB 0-255) of a texture file, for views that draw a body in one colour.
+    Read once per file."""
+    return _mean_rgb(str(Path(path).resolve()))
+
+
+@lru_cache(maxsize=256)
+def _mean_rgb(path: str) -> tuple[int, int, int]:
+    import cv2
+
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"cannot read texture {path}")
+    b, g, r = img.reshape(-1, 3).mean(axis=0)
+    return int(round(r)), int(round(g)), int(round(b))
+
+
+def visual_color(client_id: int, visual: MeshVisual) -> tuple[int, int, int]:
+    """One sRGB colour for a mesh visual: its texture's mean times its rgba (the rgba alone
+    without a texture or when the texture file is unknown)."""
+    rgb = np.asarray(visual.rgba[:3], float) * 255.0
+    path = None if visual.texture_id is None else texture_path(client_id, visual.texture_id)
+    if path is not None:
+        rgb = rgb * np.asarray(mean_rgb(path), float) / 255.0
+    return tuple(int(v) for v in np.clip(np.round(rgb), 0, 255))
+
+
 def forget(client_id: int) -> None:
     """Drop what was registered for a client (it is being closed)."""
     for d in (_MESHES, _TEXTURES):

@@ -39,7 +39,8 @@ from scipy.spatial.transform import Rotation
 
 from twin.world.catalog import (SCENE_FORMAT, SCENE_NAMES, SceneError, yaw_pose,  # noqa: F401 - the scene files
                                 base_pose_from_params, scene_params, scenes_dir)
-from twin.world.meshes import ALL_FACES, MeshVisual, box_mesh, register_mesh, register_texture
+from twin.world.meshes import (ALL_FACES, MeshVisual, box_mesh, mesh_of, register_mesh, register_texture,
+                               visual_color)
 from twin.world.settings import LightSettings
 from twin.world.textures import TEXTURE_VERSION, texture_file
 
@@ -334,6 +335,33 @@ class Scene:
             for pt in pts:
                 best = min(best, pt[8] + 1e-3)
         return best
+
+    def visual_meshes(self) -> list[dict]:
+        """Every body's visual mesh as plain data, for 3D views (nothing refers to the client).
+
+        Returns:
+            One dict per body in creation order: ``name``; ``vertices`` (N, 3) and ``normals``
+            (N, 3) float32 in the body frame; ``triangles`` (M, 3) uint32; ``rgb``: one sRGB colour
+            (:func:`twin.world.meshes.visual_color`); ``T_world_body`` (4x4) now; ``person``: the
+            person it belongs to (it moves with :meth:`set_time`), else None.
+        """
+        from twin.geometry import invert, pose_from_quat
+
+        cid = self.client_id
+        person_of = {b: name for name, (_, bodies) in self.people.items() for b in bodies}
+        out = []
+        for name, body in self.obstacles.items():
+            mv = mesh_of(cid, body)
+            if mv is None:
+                continue
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+            inertial = p.getDynamicsInfo(body, -1, physicsClientId=cid)
+            T = pose_from_quat(pos, orn) @ invert(pose_from_quat(inertial[3], inertial[4]))
+            out.append({"name": name, "vertices": np.asarray(mv.vertices, np.float32),
+                        "normals": np.asarray(mv.normals, np.float32),
+                        "triangles": np.asarray(mv.indices, np.uint32).reshape(-1, 3),
+                        "rgb": visual_color(cid, mv), "T_world_body": T, "person": person_of.get(body)})
+        return out
 
     def describe(self) -> dict:
         """JSON-able description for run summaries."""

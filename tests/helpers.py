@@ -28,3 +28,34 @@ def assert_refuses_unreadable_and_invalid_yaml(load, error, tmp_path, broken_tex
     bad.write_text(broken_text)
     with pytest.raises(error, match="not valid YAML"):
         load(bad)
+
+
+def rrd_chunks(path) -> list[dict]:
+    """The chunks of a Rerun recording as ``rerun rrd print -vvv`` shows them: one dict per chunk
+    with ``store`` ('Recording' or 'Blueprint'), ``entity`` and ``rows`` ({column: cell text})."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    out = subprocess.run([rerun, "rrd", "print", "-vvv", str(path)], check=True, capture_output=True,
+                         text=True).stdout
+    chunks, store, header, data_store = [], None, None, None
+    for line in out.splitlines():
+        s = line.strip()
+        if s in ("Blueprint,", "Recording,"):    # inside a StoreInfo: the chunks that follow are that store's
+            store = s[:-1]
+            data_store = store if store == "Recording" else data_store
+        elif s.startswith("BlueprintActivationCommand"):   # the blueprint is complete: back to the data
+            store = data_store
+        elif s.startswith("Chunk("):
+            chunks.append({"store": store, "entity": re.search(r" - (/\S*)", s).group(1), "rows": []})
+            header = None
+        elif chunks and s.startswith("│ │") and "┆" in s:
+            cells = [c.strip(" │") for c in s.strip("│ ").split("┆")]
+            if cells[0] == "RowId":
+                header = cells
+            elif header is not None and cells[0].startswith("row_"):
+                chunks[-1]["rows"].append(dict(zip(header, cells)))
+    return chunks

@@ -262,7 +262,9 @@ class RunInfo:
         desired_images: the desired acquisition (c1, c2).
         config: the resolved configuration (JSON-able), recorded in the summary.
         q_desired, q_start: the arm's configurations (lists, rad), None for a free rig.
-        view: what a 3D view of the run can show (robot model, scene geometry...), or None.
+        view: what a 3D view of the run can show, plain data: ``{robot, scene, T_rig_lenses}``
+            (:func:`twin.apps.run.run_view`: the robot model, the scene's meshes and people, the
+            lens poses), or None.
     """
 
     T_world_desired: np.ndarray

@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from twin import methods
 from twin.cell import open_cell
 from twin.records import RunInfo, RunSummary
@@ -42,34 +44,47 @@ def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
     }
 
 
+def run_view(cell, scene: bool = True) -> dict:
+    """What a 3D view of the run can show (:attr:`twin.records.RunInfo.view`): ``robot``, the
+    robot model (arm runs, else None); ``scene``, the scene's meshes and people
+    (:meth:`twin.cell.Cell.scene_view`; None unless ``scene``: reading the textures for their
+    colours takes 0.1-0.6 s); ``T_rig_lenses``, the lens poses in the rig frame."""
+    return {"robot": cell.view, "scene": cell.scene_view() if scene else None,
+            "T_rig_lenses": [np.asarray(T, float) for T in cell.rig.T_flange_camera]}
+
+
 def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: StopFlag | None = None,
-            progress: bool | None = None, render_workers: int = 0) -> RunSummary:
+            progress: bool | None = None, render_workers: int = 0, sinks=()) -> RunSummary:
     """Run ``method`` of ``spec`` into ``out_dir``; returns its :class:`RunSummary` (also written to
     ``out_dir/summary.json``).
 
     ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
-    process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`)."""
+    process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`). ``sinks``:
+    more sinks (:class:`twin.sinks.Sink`), called after the summary's and the recording's."""
     out_dir = make_dir(out_dir)
     m = methods.get(method)
     options = spec.method_options.get(method) or methods.make_options(m)
-    # Without a recording nobody looks at the lens a one-lens method does not use: skip rendering it
-    # (1/3 less time). Not with auto-exposure, which meters both lenses (the trajectory must not change).
-    skip = not record and not spec.sensor.auto_exposure
+    # Without a recording (or sinks of the caller's) nobody looks at the lens a one-lens method does not
+    # use: skip rendering it (1/3 less time). Not with auto-exposure, which meters both lenses (the
+    # trajectory must not change).
+    skip = not record and not sinks and not spec.sensor.auto_exposure
     with open_cell(spec, lenses=tuple(m.lenses) if skip else (0, 1), workers=render_workers,
                    with_range=m.needs_ranges) as cell:
         servo = m.build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images, spec.feature, spec.control,
                         options, cell.desired_ranges)
         header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene.name,
                   "paper": spec.paper.get(method)}
-        sinks = [SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)]
+        extra, sinks = list(sinks), [SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)]
+        view = run_view(cell, scene=record)
         if record:
             from twin.sinks.rerun_sink import RerunSink
 
-            sinks.append(RerunSink(Path(out_dir) / RECORDING, name=f"{spec.experiment}-{method}", robot=cell.view))
+            sinks.append(RerunSink(Path(out_dir) / RECORDING, name=f"{spec.experiment}-{method}"))
+        sinks += extra
         sinks.append(ProgressSink(f"{spec.experiment} {method}", spec.loop.max_iterations, force=progress))
         info = RunInfo(T_world_desired=cell.T_world_desired, T_world_start=cell.T_world_start,
                        desired_images=cell.desired_images, config=run_configuration(spec, method, cell, servo),
-                       q_desired=cell.q_desired, q_start=cell.q_start, view=cell.view)
+                       q_desired=cell.q_desired, q_start=cell.q_start, view=view)
 
         def acquire(iteration, time_s):
             out = cell.acquire(iteration, time_s)

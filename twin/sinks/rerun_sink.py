@@ -1,19 +1,29 @@
-"""Rerun recording (.rrd) of a servo run, written headless.
+"""Rerun recording (.rrd) of a servo run, written headless, with a blueprint that lays it out.
 
 Entities:
     images/{c1,c2}/{desired,current,difference}   JPEG-compressed grey images (difference:
         128 + (I - I*) / 2, so zero error is mid-grey)
     error/cost                                     ||e||^2 (eq. 9)
-    velocity/{vx,vy,vz,wx,wy,wz}                   twist sent to the plant (rig frame)
+    velocity                                       twist sent to the plant (rig frame): vx vy vz wx wy wz
     pose_error/{tx,ty,tz}_mm, pose_error/{rx,ry,rz}_deg
     conditioning/cond                              cond(L_Theta)
     safety/<margin>                                limit margins reported by the plant (SI: m, rad, m^3);
                                                    names of the closest pair / joint / bound as TextLog
     joints/<joint>_deg                             joint positions (arm runs)
-    world/rig, world/desired, world/start          frames; world/trajectory, world/straight_line
+    {error,velocity,pose_error,safety}/violation   a marker (red cross) at the iteration of a violation,
+                                                   on each time-series plot
+    world/rig, world/desired, world/start          rig frames; world/{rig,desired}/{c1,c2} the lens frames
+    world/trajectory, world/straight_line          the rig origin's path and the straight line start -> goal
+    world/scene/<body>                             the scene's static meshes (static, one colour each)
+    world/scene/people/<person>[/<body>]           people: meshes in their frame, moved every iteration
     world/robot                                    the URDF (viewer's loader) + per-joint transforms
+    world/violation                                where the violation happened
     events                                         violations and the outcome (TextLog)
 Timelines: ``iteration`` (sequence) and ``sim_time`` (duration, s).
+
+The 3D content comes from :attr:`twin.records.RunInfo.view` (plain data: robot model, scene meshes,
+people's paths, lens poses), never from the world itself. The blueprint (:func:`blueprint`) is sent
+with every recording: the six images in a grid, the 3D cell, and the time series.
 
 Writing happens on a background thread (``background=True``, the default): each hook copies what
 it needs and queues the logging, so JPEG encoding and Rerun's serialisation overlap the next
@@ -39,6 +49,39 @@ from twin.sinks import Sink
 JPEG_QUALITY = 80
 VEL_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
 LENS = ("c1", "c2")
+IMAGE_KINDS = ("current", "desired", "difference")
+#: Time-series groups that carry a violation marker, and the marker's value on each plot.
+MARKER_GROUPS = ("error", "velocity", "pose_error", "safety")
+VIOLATION_RGB = (230, 0, 0)
+
+
+def blueprint(robot: bool = False):
+    """The recording's layout: the lenses' current / desired / difference images in a grid and the
+    3D cell on the left; cost, twist, pose error, safety margins (and cond(L), joints, events in
+    tabs) on the right."""
+    import rerun.blueprint as rrb
+
+    images = rrb.Grid(*[rrb.Spatial2DView(origin=f"/images/{lens}/{kind}", name=f"{lens} {kind}")
+                        for lens in LENS for kind in IMAGE_KINDS], grid_columns=3, name="lenses")
+    cell = rrb.Spatial3DView(origin="/world", name="cell")
+    tabs = [rrb.TimeSeriesView(origin="/conditioning", name="cond(L)")]
+    if robot:
+        tabs.append(rrb.TimeSeriesView(origin="/joints", name="joints (deg)"))
+    tabs.append(rrb.TextLogView(origin="/events", name="events"))
+    series = rrb.Vertical(
+        rrb.TimeSeriesView(origin="/error", name="photometric cost ||e||^2"),
+        rrb.TimeSeriesView(origin="/velocity", name="twist v_rig (m/s, rad/s)"),
+        rrb.TimeSeriesView(origin="/pose_error", name="pose error (mm, deg)"),
+        rrb.TimeSeriesView(origin="/safety", name="safety margins (m, rad, m^3)"),
+        rrb.Tabs(*tabs), name="time series")
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(images, cell, row_shares=[2, 3]), series, column_shares=[3, 2]),
+                         collapse_panels=True)
+
+
+def _part(name) -> str:
+    import rerun as rr
+
+    return rr.escape_entity_path_part(str(name))
 
 
 def _u8(img) -> np.ndarray:
@@ -53,7 +96,8 @@ class RerunSink(Sink):
         name: recording name (application id is 'twin-dhpvs').
         robot: optional dict {urdf_path, T_world_base, joint_names}: the URDF is logged once through
             the viewer's loader under ``world/robot`` and its joints are moved every step with
-            named-frame transforms (``rerun.urdf.UrdfJoint.compute_transform``).
+            named-frame transforms (``rerun.urdf.UrdfJoint.compute_transform``). Default: the
+            ``robot`` of the run's view.
         trajectory_every: re-log the trajectory strip every this many iterations.
     """
 
@@ -67,6 +111,7 @@ class RerunSink(Sink):
         self.rec = rr.RecordingStream("twin-dhpvs", recording_id=rid)
         self.rec.save(str(self.path))
         self.robot = robot
+        self.people = {}
         self.every = trajectory_every
         self.points = []
         self.desired = None
@@ -138,12 +183,24 @@ class RerunSink(Sink):
     def _start(self, info, desired):
         rr = self.rr
         rec = self.rec
+        view = getattr(info, "view", None)
+        view = view if isinstance(view, dict) else {}
+        if self.robot is None:
+            self.robot = view.get("robot")
+        rec.send_blueprint(blueprint(robot=self.robot is not None))
         self.desired = desired
         for lens, img in zip(LENS, desired):
             self._image(f"images/{lens}/desired", img, static=True)
         rec.log("velocity", rr.SeriesLines(names=list(VEL_NAMES)), static=True)
+        for group in MARKER_GROUPS:
+            rec.log(f"{group}/violation", rr.SeriesPoints(colors=[VIOLATION_RGB], markers=["cross"], names=["violation"],
+                                                          marker_sizes=[8.0]), static=True)
         self._frame("world/desired", info.T_world_desired, static=True)
         self._frame("world/start", info.T_world_start, static=True)
+        for lens, T in zip(LENS, view.get("T_rig_lenses") or ()):
+            for parent in ("world/rig", "world/desired"):
+                self._frame(f"{parent}/{lens}", T, static=True, axis_length=0.05)
+        self._scene(view.get("scene"))
         rec.log("world/straight_line", rr.LineStrips3D([[info.T_world_start[:3, 3], info.T_world_desired[:3, 3]]],
                                                        colors=[[0, 200, 0]]), static=True)
         self._joints = None
@@ -159,6 +216,23 @@ class RerunSink(Sink):
                 self._joints = [by_name[n] for n in self.robot["joint_names"]]
             except Exception as exc:  # noqa: BLE001 - the recording goes on without the model
                 rec.log("events", rr.TextLog(f"URDF not logged: {exc}", level="WARN"), static=True)
+
+    def _scene(self, scene) -> None:
+        """The scene's meshes, once: static bodies where they stand, people in their own frames."""
+        if not scene:
+            return
+        rr = self.rr
+        for m in scene.get("meshes", ()):
+            mesh = rr.Mesh3D(vertex_positions=m["vertices"], triangle_indices=m["triangles"],
+                             vertex_normals=m.get("normals"), albedo_factor=[*m["rgb"], 255], face_rendering="Front")
+            if m.get("person"):
+                self.rec.log(f"world/scene/people/{_part(m['person'])}/{_part(m['name'])}", mesh, static=True)
+                continue
+            entity = f"world/scene/{_part(m['name'])}"
+            T = np.asarray(m["T_world_body"], float)
+            self.rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+            self.rec.log(entity, mesh, static=True)
+        self.people = dict(scene.get("people") or {})
 
     def _step(self, r):
         rr = self.rr
@@ -190,6 +264,11 @@ class RerunSink(Sink):
             for n, qi in zip(self.robot["joint_names"], r.q):
                 rec.log(f"joints/{n}_deg", rr.Scalars(float(np.degrees(qi))))
         self._frame("world/rig", r.T_world_rig)
+        for name, person in self.people.items():
+            x, y, yaw = person["path"].pose_xy_yaw(r.time_s)
+            rec.log(f"world/scene/people/{_part(name)}",
+                    rr.Transform3D(translation=[x, y, person["floor_z"]],
+                                   rotation=rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=yaw)))
         self.points.append(np.asarray(r.T_world_rig)[:3, 3].copy())
         if len(self.points) % self.every == 1 or self.every == 1:
             rec.log("world/trajectory", rr.LineStrips3D([self.points], colors=[[255, 120, 0]]))
@@ -201,6 +280,9 @@ class RerunSink(Sink):
             rec.log("events", rr.TextLog(f"violation {v.message()}", level="ERROR"))
             p = np.asarray(r.T_world_rig)[:3, 3]
             rec.log("world/violation", rr.Points3D([p], radii=[0.03], colors=[[255, 0, 0]], labels=[v.kind]))
+            at = {"error": r.cost if np.isfinite(r.cost) else 0.0, "pose_error": r.error.t_norm_mm}
+            for group in MARKER_GROUPS:
+                rec.log(f"{group}/violation", rr.Scalars(float(at.get(group, 0.0))))
 
     def _end(self, result):
         rr = self.rr

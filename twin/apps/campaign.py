@@ -427,7 +427,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     """Expand ``config``, skip finished runs (``resume``), run the rest, commit each as it finishes.
 
     Args:
-        config: campaign file path.
+        config: campaign file path, or a :class:`CampaignSpec`.
         out: results directory (default ``out/campaign/<name>``).
         workers: processes (pool) or concurrent tasks (Ray); default: the CPU count (Ray: the
             cluster's CPUs).
@@ -445,7 +445,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     from twin.campaign_store import CampaignStore
     from twin.servo import StopFlag, stop_on_signals
 
-    spec = load_campaign(config)
+    spec = config if isinstance(config, CampaignSpec) else load_campaign(config)
     if limit is not None and limit < 1:
         raise CampaignError(f"--limit: expected a positive integer, got {limit!r}")
     if workers is not None and workers < 1:
@@ -456,7 +456,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     runs = expand(spec, width)
     selected = runs[:limit] if limit else runs
     h = config_hash(spec, width)
-    meta_update = {"config_json": spec.to_dict(), "config_path": str(config), "name": spec.name,
+    meta_update = {"config_json": spec.to_dict(), "config_path": spec.source, "name": spec.name,
                    "n_runs": len(runs), "run_order": [r.run_id for r in runs], "twin_version": __version__}
     if resume:  # check the directory before starting any worker or cluster
         store = CampaignStore.resume(out, h, meta_update)

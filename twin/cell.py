@@ -153,7 +153,7 @@ class Cell:
                 T_des = pose_from_tu(plant_spec.desired_pose.t_m, plant_spec.desired_pose.thetau_deg)
             T_start = T_des @ pose_from_tu(disp.t_m, disp.thetau_deg)
             if isinstance(self.world, AnalyticWorld):
-                _check_analytic_poses(spec, self.world.room, T_des, T_start)
+                _check_analytic_poses(spec, self.world.room, T_des, T_start, self.rig)
             else:
                 _check_free_poses(spec, self.scene, T_des, T_start)
         sensor = _sensor(spec, self.rig)
@@ -263,9 +263,10 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
     T_world_desired = (pose_from_tu(dp.t_m, dp.thetau_deg) if dp is not None
                        else make_pose(R_WORLD_RIG_DEFAULT, 0.5 * (room.lo + room.hi)))
     T_world_start = T_world_desired @ pose_from_tu(spec.displacement.t_m, spec.displacement.thetau_deg)
-    _check_analytic_poses(spec, room, T_world_desired, T_world_start)
-    # the room's walls are the workspace: leaving it (less 5 cm) is a violation, not a crash
-    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + 0.05, cell_box_max=room.hi - 0.05)
+    _check_analytic_poses(spec, room, T_world_desired, T_world_start, rig)
+    # the room's walls are the workspace: a lens coming within 5 cm of one is a violation, not a crash
+    margin = analytic_margin(rig)
+    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + margin, cell_box_max=room.hi - margin)
     sensor = _sensor(spec, rig)
     raw = world.render(T_world_desired, -1, None, with_range)
     return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
@@ -274,11 +275,19 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
                 describe={"scene": ANALYTIC, "seed": spec.scene.seed})
 
 
-def _check_analytic_poses(spec, room, T_world_desired, T_world_start) -> None:
+def analytic_margin(rig: DHRig) -> float:
+    """How far the rig origin must stay from the analytic room's walls (m): the lens centres'
+    distance from it plus 5 cm, so that every lens stays inside the room it renders."""
+    return max(float(np.linalg.norm(np.asarray(T)[:3, 3])) for T in rig.T_flange_camera) + 0.05
+
+
+def _check_analytic_poses(spec, room, T_world_desired, T_world_start, rig) -> None:
+    margin = analytic_margin(rig)
     for name, T in (("desired", T_world_desired), ("start", T_world_start)):
-        if not room.contains(T[:3, 3], 0.2):
+        if not room.contains(T[:3, 3], margin):
             raise StartError(f"{spec.source}: the {name} rig pose {np.round(T[:3, 3], 3).tolist()} is not inside the "
-                             f"analytic room with 0.2 m clearance")
+                             f"analytic room with {margin:.2f} m clearance (the lenses are "
+                             f"{margin - 0.05:.2f} m from the rig origin)")
 
 
 def _check_free_poses(spec, scene, T_world_desired, T_world_start) -> None:

@@ -12,8 +12,8 @@ The package is built in floors; a module imports only from its own floor or the 
     cell   cell: a run's world, plant, sensor and desired acquisition
     sinks  twin.sinks.*, campaign_store
     apps   twin.apps.*: replay, servo, campaign, table, analyze, bench, snapshot, plan-desired
-    envs   twin.envs.*: Gymnasium environments (a cell as an RL environment)
     api    api: the Python API (stable names for scripts and notebooks)
+    envs   twin.envs.*: Gymnasium environments (a cell as an RL environment)
     cli    cli
 """
 
@@ -32,7 +32,7 @@ LAYERS = (
     ("cell", ("twin.cell",)),
     ("sinks", ("twin.sinks", "twin.campaign_store")),
     ("apps", ("twin.apps",)),
-    ("envs", ("twin.envs",)),
     ("api", ("twin.api",)),
+    ("envs", ("twin.envs",)),
     ("cli", ("twin.cli",)),
 )

@@ -92,9 +92,10 @@ class _FreeSpace:
         return bool(np.all(p >= self.bounds[0]) and np.all(p <= self.bounds[1]))
 
 
-def free_space(spec: CampaignSpec) -> _FreeSpace:
+def free_space(spec: CampaignSpec, scene=None) -> _FreeSpace:
     """The scene's free boxes (desired poses), bounds (start poses) and clearance (analytic: numpy;
-    others: a PyBullet DIRECT client, closed by ``.close()``)."""
+    others: a PyBullet DIRECT client, closed by ``.close()``, or ``scene``: an open
+    :class:`twin.world.scenes.Scene` of the campaign's scene, which stays open)."""
     import numpy as np
 
     if spec.scene == "analytic":
@@ -103,6 +104,8 @@ def free_space(spec: CampaignSpec) -> _FreeSpace:
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
                           lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
+    if scene is not None:
+        return _FreeSpace(list(scene.free_boxes.values()) or [scene.free_box], scene.cell_box, scene.clearance)
     from twin.world.assembly import open_world
 
     world = open_world(spec.scene, spec.scene_seed)

@@ -47,10 +47,14 @@ from scipy.spatial.transform import Rotation
 from twin.sinks import Sink
 
 JPEG_QUALITY = 80
+#: Rerun batches what is logged into chunks at most this often (its default is 0.2 s: ~3 iterations
+#: per chunk, whose per-chunk overhead then outweighs the scalars in it).
+FLUSH_TICK_S = 2.0
 VEL_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
 LENS = ("c1", "c2")
 IMAGE_KINDS = ("current", "desired", "difference")
-#: Time-series groups that carry a violation marker, and the marker's value on each plot.
+#: Time-series groups that carry a violation marker: on the cost curve (error), at the pose
+#: error's norm (pose_error), at 0 (velocity, safety: where a margin crosses its limit).
 MARKER_GROUPS = ("error", "velocity", "pose_error", "safety")
 VIOLATION_RGB = (230, 0, 0)
 
@@ -108,7 +112,8 @@ class RerunSink(Sink):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         rid = uuid.uuid5(uuid.NAMESPACE_URL, f"twin/{name}")
-        self.rec = rr.RecordingStream("twin-dhpvs", recording_id=rid)
+        self.rec = rr.RecordingStream("twin-dhpvs", recording_id=rid,
+                                      batcher_config=rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S, flush_num_bytes=4 << 20))
         self.rec.save(str(self.path))
         self.robot = robot
         self.people = {}

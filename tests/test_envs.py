@@ -159,5 +159,8 @@ def test_a_run_file_episode_starts_at_its_start():
             env.step(np.array([0.5, 0, 0, 0, 0, 0.5], np.float32))
         frame = env.render()
         assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
+        _, info = env.reset(seed=0, options={"displacement": [0, 0.05, 0, 0, 0, 0]})   # by hand, desired kept
+        assert info["pose_error"]["t_mm"] == pytest.approx([0.0, 50.0, 0.0], abs=1e-9)
+        assert env.run_spec.plant.desired_pose.t_m == (0.3, 0.2, 1.3)
     finally:
         env.close()

@@ -13,7 +13,9 @@ camera frame (1/30 s) and renders the next acquisition.
   run's feature settings; the loop's ``cost``) and cost_0 its value at the reset (-1 at the start,
   0 at the desired image); plus ``success_bonus`` when the step ends within the paper's CS
   criterion (< 1 cm and < 1 deg of the desired pose), minus ``violation_penalty`` when it ends in
-  a limit violation (the cell box, walls; the arm's joint, workspace and collision limits).
+  a limit violation (a free rig: leaving the cell box -- the house's shell, the analytic room's
+  walls less the lens reach; it passes through furniture, as in the campaign; the arm: joint,
+  workspace, self-collision and collision limits).
 * **terminated** on the CS criterion or a violation; **truncated** after ``max_steps`` steps (the
   run's ``loop.max_iterations``: 300 for the campaign).
 * **info**: ``pose_error`` ({t_mm, r_deg, t_norm_mm, r_norm_deg}: the rig in the desired rig
@@ -28,8 +30,8 @@ seed drawn from the environment's generator; or, with ``run``, the run file's st
 The episode's seed also seeds the sensor noise: ``reset(seed=k)`` gives the same episode bit for bit.
 The world is built once (``__init__``, about 1 s for the house); a reset re-renders the desired and
 the start acquisitions in it (:meth:`twin.cell.Cell.reset`). ``options`` of ``reset``:
-``difficulty`` (another one for this episode), or ``desired_pose`` and ``displacement`` (six numbers
-each, t_m then thetau_deg) to set the episode by hand.
+``difficulty`` (another one for this episode), or ``desired_pose`` and/or ``displacement`` (six
+numbers each, t_m then thetau_deg; a free rig only) to set the episode by hand.
 """
 
 from __future__ import annotations
@@ -122,6 +124,8 @@ class DualFisheyeServoEnv(gymnasium.Env):
             spec = run_spec(camp, (0.0,) * 6, (0.0,) * 6, "env").with_fields(changes)
             spec = spec.replace(plant=dataclasses.replace(spec.plant, desired_pose=None))  # the scene's default pose
         self.max_steps = int(max_steps) if max_steps is not None else spec.loop.max_iterations
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps: expected a positive number of steps, got {max_steps!r}")
         self.cell = open_cell(spec)
         if self.campaign is not None:
             from twin.apps.campaign import free_space
@@ -181,11 +185,11 @@ class DualFisheyeServoEnv(gymnasium.Env):
         options = dict(options or {})
         episode_seed = int(self.np_random.integers(0, 2**63 - 1))
         cell = self.cell
-        if self.campaign is None:
-            cell.reset(seed=episode_seed)
-        elif "desired_pose" in options or "displacement" in options:
+        if "desired_pose" in options or "displacement" in options:
             cell.reset(desired_pose=options.get("desired_pose"), displacement=options.get("displacement"),
                        seed=episode_seed)
+        elif self.campaign is None:
+            cell.reset(seed=episode_seed)
         else:
             from twin.apps.campaign import sample_poses
 
@@ -225,7 +229,7 @@ class DualFisheyeServoEnv(gymnasium.Env):
         return self._obs(), float(reward), terminated, truncated, self._info(cost, cond, violation, success, v)
 
     def render(self):
-        if self.render_mode != "rgb_array" or self._acq is None:
+        if self.render_mode != "rgb_array" or self._acq is None or self.cell is None:
             return None
         cur = _u8([a.image for a in self._acq])
         des = _u8(self.cell.desired_images)

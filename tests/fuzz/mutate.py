@@ -61,8 +61,9 @@ def dump(doc) -> str:
     return yaml.safe_dump(doc, sort_keys=False, allow_unicode=True)
 
 
-def structural(doc, rng: random.Random):
-    """One structural mutant (doc', must_refuse, what)."""
+def structural(doc, rng: random.Random, big=(1000, 200_000)):
+    """One structural mutant (doc', must_refuse, what); ``big``: the lengths a "big list" mutant draws
+    from (200 000 items pass the YAML reader's node bound, and take seconds to write and read)."""
     leaves = [(p, v) for p, v in paths(doc) if p]
     p, v = rng.choice(leaves)
     op = rng.choice(["poison", "poison", "poison", "scale", "delete", "unknown", "type", "nest", "biglist"])
@@ -71,7 +72,7 @@ def structural(doc, rng: random.Random):
         return put(doc, p, bad), sure, f"poison {p!r} = {bad!r:.30}"
     if op == "scale" and isinstance(v, (int, float)) and not isinstance(v, bool):
         f = rng.choice([1e6, -1e6, 1e-9, 3.0, -1.0])
-        return put(doc, p, v * f), abs(f) >= 1e6 and v != 0 and p[-1] != "seed", f"scale {p!r} x{f:g}"
+        return put(doc, p, v * f), abs(v * f) > 1e6 and p[-1] != "seed", f"scale {p!r} x{f:g}"
     if op == "delete":
         return delete(doc, p), False, f"delete {p!r}"
     if op == "unknown" and isinstance(get(doc, p[:-1]) if p[:-1] else doc, dict):
@@ -88,7 +89,7 @@ def structural(doc, rng: random.Random):
             deep = [deep]
         return put(doc, p, deep), True, f"nest {p!r}"
     if op == "biglist":
-        return put(doc, p, list(range(rng.choice([1000, 200_000])))), True, f"big list at {p!r}"
+        return put(doc, p, list(range(rng.choice(big)))), True, f"big list at {p!r}"
     bad, sure = rng.choice(POISON[:5])
     return put(doc, p, bad), sure, f"poison {p!r}"
 

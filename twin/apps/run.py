@@ -18,6 +18,7 @@ from twin.records import RunInfo, RunSummary
 from twin.rundir import RECORDING, make_dir
 from twin.runfile import RunSpec
 from twin.servo import StopFlag, run_loop
+from twin.validate import InputError
 from twin.sinks.progress import ProgressSink
 from twin.sinks.summary import SummarySink
 
@@ -61,6 +62,7 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
     process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`). ``sinks``:
     more sinks (:class:`twin.sinks.Sink`), called after the summary's and the recording's."""
+    fresh = not Path(out_dir).exists()
     out_dir = make_dir(out_dir)
     m = methods.get(method)
     options = spec.method_options.get(method) or methods.make_options(m)
@@ -68,8 +70,14 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     # use: skip rendering it (1/3 less time). Not with auto-exposure, which meters both lenses (the
     # trajectory must not change).
     skip = not record and not sinks and not spec.sensor.auto_exposure
-    with open_cell(spec, lenses=tuple(m.lenses) if skip else (0, 1), workers=render_workers,
-                   with_range=m.needs_ranges) as cell:
+    try:
+        cell = open_cell(spec, lenses=tuple(m.lenses) if skip else (0, 1), workers=render_workers,
+                         with_range=m.needs_ranges)
+    except InputError:              # refused before anything was written: leave no empty directory behind
+        if fresh and not any(out_dir.iterdir()):
+            out_dir.rmdir()
+        raise
+    with cell:
         servo = m.build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images, spec.feature, spec.control,
                         options, cell.desired_ranges)
         header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene.name,

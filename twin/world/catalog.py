@@ -60,6 +60,10 @@ def _scene_doc(name: str, chain: tuple = ()) -> tuple[dict, Path]:
         raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}, got {show(doc.get('format'))}")
     base = doc.pop("base", None)
     if base is not None:
+        known = sorted(q.stem for q in scenes_dir().glob("*.yaml"))
+        if not isinstance(base, str) or base not in known:
+            raise SceneError(f"{path}: field 'base': expected the name of a scene file ({', '.join(known)}), "
+                             f"got {show(base)}")
         if base in chain + (name,):
             raise SceneError(f"{path}: field 'base': {show(base)} is already in its chain of bases {list(chain + (name,))}")
         doc = _deep_merge(_scene_doc(base, chain + (name,))[0], doc)

@@ -116,15 +116,98 @@ class ControlStep:
     """The control law's output for one acquisition."""
 
     v_rig: np.ndarray  # (6,) twist in the rig frame (m/s, rad/s per unit of the frame period)
-    e: np.ndarray  # (N,) photometric error s - s*
+    e: np.ndarray | None  # (N,) photometric error s - s* (None when the lenses' terms came from their workers)
     cost: float  # ||e||^2
     cond: float  # cond(L_Theta)
     timings_ms: dict = None  # {'feature_L': pre-blur, s, e, gradients and L_Theta; 'solve': normal equations, solve}
     extra: dict = field(default_factory=dict)  # method-specific per-step facts (twin.methods); {} here
 
 
+@dataclass(frozen=True)
+class LensTerms:
+    """One lens's share of the normal equations of eq. 10: what a lens contributes to the twist.
+
+    Attributes:
+        H: (6, 6) float64, L_i^T W_i L_i (rig frame).
+        g: (6,) float64, L_i^T W_i e_i.
+        cost: sum of w e^2 over the lens's rows (float64).
+        n_rows: sum of the row weights (the rows left in).
+        n_pixels: the lens's rows before exclusion.
+        e: (n_pixels,) the lens's error s_i - s*_i, or None when it stayed where it was computed (a
+            render worker hands back only H, g and the cost).
+        feature_ms: time spent on the lens's pre-blur, s, e, gradients, L and normal equations.
+        masked: pixels were left out (``exclude`` was given), even if none fell in the mask.
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    cost: float
+    n_rows: float
+    n_pixels: int
+    e: np.ndarray | None = None
+    feature_ms: float = 0.0
+    masked: bool = False
+
+
+class LensServo:
+    """One lens's part of :class:`PhotometricServo`: its desired image (s*_i, and L_i at it when
+    L is at the desired image) and the computation of its :class:`LensTerms` from a current image.
+
+    It holds only numpy arrays and configs, so that it can be sent to the process that renders the
+    lens: the same code on the same image gives the same terms, bit for bit, in either process.
+    """
+
+    def __init__(self, lens, desired_image, feature_config, control: ControlConfig, desired_range=None):
+        from twin.photometric import preprocess
+
+        self.lens = lens                    # a twin.photometric.LensFeature
+        self.feature_config = feature_config
+        self.L_at = control.L_at
+        self._pre_star = preprocess(desired_image, feature_config.blur_sigma_px)
+        self.s_star = lens.intensities(self._pre_star)
+        self._LT_buf = np.empty((6, lens.n_pixels), np.float32)
+        self._LT_star = self._H_star = None
+        if control.L_at == "desired":
+            self._LT_star = lens.interaction_T(self._pre_star, desired_range)
+            self._H_star = (self._LT_star @ self._LT_star.T).astype(np.float64)
+
+    def terms(self, image, range_m=None, exclude=None, keep_e: bool = True) -> LensTerms:
+        """The lens's H, g and cost at the current ``image`` (eqs. 7-19), leaving out the pixels
+        ``exclude`` marks ((H, W) bool, grown by the filters' reach) when it is given."""
+        from twin.photometric import keep_images, preprocess
+
+        t0 = time.perf_counter()
+        pre = preprocess(image, self.feature_config.blur_sigma_px)
+        e = self.lens.intensities(pre) - self.s_star
+        if self.L_at == "current":
+            LT = self.lens.interaction_T(pre, range_m, out=self._LT_buf)
+        elif self.L_at == "desired":
+            LT = self._LT_star
+        else:
+            LT = self.lens.interaction_T(0.5 * (pre + self._pre_star), range_m, out=self._LT_buf)
+        keep = None
+        if exclude is not None:
+            keep = keep_images([exclude], (0,), self.feature_config)[0].reshape(-1)[self.lens.flat_index]
+        if keep is not None:
+            H, g = normal_equations(LT, e, keep)
+            n_rows = float(keep.sum())
+            cost = float(np.dot(keep.astype(np.float64), e.astype(np.float64) ** 2))
+        else:
+            if self._H_star is not None:
+                H, g = self._H_star, (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
+            else:
+                H, g = normal_equations(LT, e)
+            n_rows, cost = float(e.size), float(np.dot(e.astype(np.float64), e))
+        return LensTerms(H=H, g=g, cost=cost, n_rows=n_rows, n_pixels=int(e.size), e=e if keep_e else None,
+                         feature_ms=1e3 * (time.perf_counter() - t0), masked=keep is not None)
+
+
 class PhotometricServo:
     """DHPVS / HPVS control law: the feature, the desired acquisition and the law.
+
+    Each used lens contributes its :class:`LensTerms` (a :class:`LensServo` each); the twist of
+    eq. 10 comes from their sums, c1 first -- the same arithmetic whether the lenses' terms were
+    computed here or in the processes that render them (:meth:`step_terms`).
 
     Args:
         feature: a :class:`~twin.photometric.DHFeature` (method and lenses chosen there).
@@ -137,13 +220,14 @@ class PhotometricServo:
     def __init__(self, feature: DHFeature, desired_images, config: ControlConfig = ControlConfig(), desired_ranges=None):
         self.feature = feature
         self.config = config
-        self._pre_star = feature.preprocess(desired_images)
-        self.s_star = feature.features(self._pre_star)
-        self._LT_star = None
-        self._LT_buf = np.empty((6, feature.n_pixels), np.float32)
-        if config.L_at == "desired":
-            self._LT_star = feature.interaction_T(self._pre_star, desired_ranges)
-            self._H_star = (self._LT_star @ self._LT_star.T).astype(np.float64)
+        self.parts = [LensServo(lf, desired_images[i], feature.config, config,
+                                None if desired_ranges is None else desired_ranges[i])
+                      for lf, i in zip(feature.lenses, feature.used)]
+        self.s_star = np.concatenate([p.s_star for p in self.parts])
+
+    def lens_parts(self) -> dict:
+        """{lens index: LensServo}: what a render worker needs to compute that lens's terms."""
+        return dict(zip(self.feature.used, self.parts))
 
     def step(self, images, ranges=None, exclude=None) -> ControlStep:
         """One iteration: s, e = s - s*, L_Theta, v (eq. 10).
@@ -156,33 +240,27 @@ class PhotometricServo:
         Raises:
             DegenerateInteraction: see :func:`solve_twist`.
         """
-        t0 = time.perf_counter()
-        pre = self.feature.preprocess(images)
-        s = self.feature.features(pre)
-        e = s - self.s_star
-        keep = self.feature.keep_rows(exclude)
-        if self.config.L_at == "current":
-            LT = self.feature.interaction_T(pre, ranges, out=self._LT_buf)
-        elif self.config.L_at == "desired":
-            LT = self._LT_star
-        else:
-            mean = [0.5 * (a + b) for a, b in zip(pre, self._pre_star)]
-            LT = self.feature.interaction_T(mean, ranges, out=self._LT_buf)
+        terms = [p.terms(images[i], None if ranges is None else ranges[i], None if exclude is None else exclude[i])
+                 for p, i in zip(self.parts, self.feature.used)]
+        return self.step_terms(terms)
+
+    def step_terms(self, terms) -> ControlStep:
+        """The twist from the used lenses' :class:`LensTerms` (c1 first): H = sum H_i, g = sum g_i.
+
+        Raises:
+            DegenerateInteraction: see :func:`solve_twist`.
+        """
         t1 = time.perf_counter()
-        if keep is not None:
-            H, g = normal_equations(LT, e, keep)
-            n_rows = float(keep.sum())
-            cost = float(np.dot(keep.astype(np.float64), e.astype(np.float64) ** 2))
-            extra = {"excluded_fraction": 1.0 - n_rows / max(e.size, 1)}
-        else:
-            H = self._H_star if self.config.L_at == "desired" else None
-            if H is None:
-                H, g = normal_equations(LT, e)
-            else:
-                g = (LT @ e.astype(np.float32, copy=False)).astype(np.float64)
-            n_rows, cost, extra = e.size, float(np.dot(e.astype(np.float64), e)), {}
+        H, g = terms[0].H, terms[0].g
+        cost, n_rows, n_pix = terms[0].cost, terms[0].n_rows, terms[0].n_pixels
+        for t in terms[1:]:
+            H, g = H + t.H, g + t.g
+            cost, n_rows, n_pix = cost + t.cost, n_rows + t.n_rows, n_pix + t.n_pixels
+        extra = {"excluded_fraction": 1.0 - n_rows / max(n_pix, 1)} if any(t.masked for t in terms) else {}
+        e = None if any(t.e is None for t in terms) else np.concatenate([t.e for t in terms])
         cond = condition_number(H)
         v = solve_twist(H, g, self.config, n_rows=n_rows)
         t2 = time.perf_counter()
         return ControlStep(v_rig=v, e=e, cost=cost, cond=cond,
-                           timings_ms={"feature_L": 1e3 * (t1 - t0), "solve": 1e3 * (t2 - t1)}, extra=extra)
+                           timings_ms={"feature_L": sum(t.feature_ms for t in terms), "solve": 1e3 * (t2 - t1)},
+                           extra=extra)

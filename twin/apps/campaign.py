@@ -107,9 +107,10 @@ class _FreeSpace:
         return bool(np.all(p >= self.bounds[0]) and np.all(p <= self.bounds[1]))
 
 
-def free_space(spec: CampaignSpec) -> _FreeSpace:
+def free_space(spec: CampaignSpec, scene=None) -> _FreeSpace:
     """The scene's free boxes (desired poses), bounds (start poses) and clearance (analytic: numpy;
-    others: a PyBullet DIRECT client, closed by ``.close()``)."""
+    others: a PyBullet DIRECT client, closed by ``.close()``, or ``scene``: an open
+    :class:`twin.world.scenes.Scene` of the campaign's scene, which stays open)."""
     import numpy as np
 
     if spec.scene == "analytic":
@@ -118,6 +119,8 @@ def free_space(spec: CampaignSpec) -> _FreeSpace:
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
                           lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
+    if scene is not None:
+        return _FreeSpace(list(scene.free_boxes.values()) or [scene.free_box], scene.cell_box, scene.clearance)
     from twin.world.assembly import open_world
 
     world = open_world(spec.scene, spec.scene_seed)
@@ -454,7 +457,7 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     """Expand ``config``, skip finished runs (``resume``), run the rest, commit each as it finishes.
 
     Args:
-        config: campaign file path.
+        config: campaign file path, or a :class:`CampaignSpec`.
         out: results directory (default ``out/campaign/<name>``).
         workers: processes (pool) or concurrent tasks (Ray); default: the CPU count (Ray: the
             cluster's CPUs).
@@ -470,12 +473,12 @@ def run_campaign(config, out=None, workers: int | None = None, width: int | None
     """
     from twin import __version__
 
-    spec = load_campaign(config)
+    spec = config if isinstance(config, CampaignSpec) else load_campaign(config)
     check_options(limit=limit, workers=workers, width=width)
     out = Path(out) if out is not None else Path("out") / "campaign" / spec.name
     runs = expand(spec, width)
     selected = runs[:limit] if limit else runs
-    meta = {"config_json": spec.to_dict(), "config_path": str(config), "name": spec.name, "kind": "campaign",
+    meta = {"config_json": spec.to_dict(), "config_path": spec.source, "name": spec.name, "kind": "campaign",
             "n_runs": len(runs), "run_order": [r.run_id for r in runs], "twin_version": __version__}
     return run_runs(out, runs, selected, config_hash(spec, width), meta, {"width_override": width}, resume=resume,
                     workers=workers, ray=ray, progress=progress, stop=stop)

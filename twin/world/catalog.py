@@ -79,6 +79,10 @@ def _scene_doc(name: str, chain: tuple = ()) -> tuple[dict, Path]:
         raise SceneError(f"{path}: field 'format': expected {SCENE_FORMAT!r}, got {show(doc.get('format'))}")
     base = doc.pop("base", None)
     if base is not None:
+        known = sorted(q.stem for q in scenes_dir().glob("*.yaml"))
+        if not isinstance(base, str) or base not in known:
+            raise SceneError(f"{path}: field 'base': expected the name of a scene file ({', '.join(known)}), "
+                             f"got {show(base)}")
         if base in chain + (name,):
             raise SceneError(f"{path}: field 'base': {show(base)} is already in its chain of bases {list(chain + (name,))}")
         doc = _deep_merge(_scene_doc(base, chain + (name,))[0], doc)
@@ -311,6 +315,7 @@ def validate_scene(p: dict) -> None:
     for i, per in enumerate(people):
         f = f"people[{i}]"
         keys(per, f, ("name", "path_m"), ("closed", "speed_mps", "phase_m", "texture"))
+        text(per["name"], f"{f}.name", max_len=59, allow_empty=False)
         path = sequence(per["path_m"], f"{f}.path_m", min_len=2, max_len=1000)
         pts = [_coords(q, f"{f}.path_m[{j}]", 2) for j, q in enumerate(path)]
         if all(q == pts[0] for q in pts):

@@ -313,25 +313,37 @@ def parse_unknowns(doc, *, source, section: str = "uncertain", error: type[Excep
         items.append(Unknown(path, prior))
     unknowns = Unknowns(tuple(items))
     if check is not None:
+        _check_values(unknowns, check, source, section, error, reserved)
+    return unknowns
+
+
+def _check_values(unknowns: Unknowns, check, source, section, error, reserved) -> None:
+    """Every value that bounds a prior (:meth:`Prior.extremes`) validated as a run: run k sets each
+    unknown to its k-th such value (cycling), so that max(#values) runs check them all and every
+    run is a combination the design could draw; a refused run is then checked one unknown at a time
+    to name the one at fault (or, if each alone passes, the combination)."""
+    values = {u.path: u.prior.extremes() for u in unknowns.items if u.path not in reserved}
+    if not values:
+        return
+    pre = f"{source}: "
+    for k in range(max(len(v) for v in values.values())):
+        changes = {p: v[k % len(v)] for p, v in values.items()}
+        try:
+            check(changes)
+            continue
+        except InputError as exc:
+            joint = str(exc)
         for u in unknowns.items:
-            if u.path in reserved:
-                continue
-            for v in u.prior.extremes():
+            for v in values.get(u.path, ()):
                 try:
                     check({u.path: v})
                 except InputError as exc:
                     msg = str(exc)
-                    pre = f"{source}: "
                     msg = msg[len(pre):] if msg.startswith(pre) else msg
                     raise located(error, source, f"{section}.{u.path}",
                                   f"{u.prior.describe()} gives {show(v, 40)}, which the run refuses: {msg}") from None
-        run_paths = {u.path: u.prior.extremes()[0] for u in unknowns.items if u.path not in reserved}
-        if len(run_paths) > 1:
-            try:
-                check(run_paths)
-            except InputError as exc:
-                raise located(error, source, section, f"the unknowns together make a run the file refuses: {exc}") from None
-    return unknowns
+        joint = joint[len(pre):] if joint.startswith(pre) else joint
+        raise located(error, source, section, f"the unknowns together make a run the file refuses: {joint}")
 
 
 # ---------------------------------------------------------------------------------- statistics

@@ -19,6 +19,7 @@ the same rules as one read from a file. Values are echoed cut to a readable leng
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import reprlib
@@ -273,6 +274,13 @@ def _type_name(tp) -> str:
     return s + " or null" if opt else s
 
 
+@functools.lru_cache(maxsize=256)
+def _type_hints(cls) -> dict:
+    """``typing.get_type_hints`` of a configuration class, resolved once (string annotations are
+    evaluated on every call otherwise; configurations are checked many times per run file)."""
+    return typing.get_type_hints(cls)
+
+
 def from_mapping(cls, data, *, source="<input>", section: str = "", error: type[Exception] = InputError,
                  base=None, aliases: dict | None = None):
     """A configuration dataclass ``cls`` from a mapping of its fields.
@@ -294,7 +302,7 @@ def from_mapping(cls, data, *, source="<input>", section: str = "", error: type[
     """
     try:
         d = mapping(data, section)
-        hints = typing.get_type_hints(cls)
+        hints = _type_hints(cls)
         names = [f.name for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")]
         aliases = aliases or {}
         allowed = [k for k in names if k not in aliases.values()] + list(aliases)

@@ -279,7 +279,8 @@ def parse_unknowns(doc, *, source, section: str = "uncertain", error: type[Excep
         section: the section's field path in the file.
         error: the file's InputError subclass.
         check: ``check(changes)`` validates a run with ``changes`` {path: value} applied (raises an
-            InputError naming the field); called with both ends of every range and every choice.
+            InputError naming the field); it sees both ends of every range, a value inside it and
+            every choice (:func:`_check_values`).
         reserved: {path: check(prior) -> None or raises FieldError} for paths that are not run-file
             fields (a campaign's ``campaign.seed``).
 

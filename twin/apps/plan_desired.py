@@ -163,10 +163,15 @@ def find_desired_configuration(scene_name: str, t_m, thetau_deg, seed: int = 0, 
     return best[0] if best else None
 
 
+#: Most candidates one search may try (each costs an IK and the path checks: 0.1-0.3 s, so
+#: this is a search of minutes, not hours).
+MAX_SAMPLES = 2000
+
+
 @click.command("plan-desired")
 @click.argument("run_file")
-@click.option("--samples", default=300, show_default=True, type=click.IntRange(1, 100_000),
-              help="candidate desired flange poses")
+@click.option("--samples", default=300, show_default=True, type=click.IntRange(1, MAX_SAMPLES),
+              help="candidate desired flange poses (0.1-0.3 s each; SIGINT ends the search with the best so far)")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**63 - 1))
 @click.option("--tube", "tube_m", default=0.25, show_default=True, type=Finite(0.0, 2.0),
               help="tube half-width around the path (m); 0: off")

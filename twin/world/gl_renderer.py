@@ -3,22 +3,24 @@ machine) instead of PyBullet's TinyRenderer, from the same PyBullet world.
 
 What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
 
-* geometry: every visual shape of every body at its current PyBullet pose (in-memory meshes as
-  registered by the scene builder, :mod:`twin.world.meshes`; URDF meshes and boxes from
-  ``getVisualShapeData``, placed at the URDF link frame times the visual frame -- for a base,
-  PyBullet's base pose times the inverse local inertial frame --, vertices scaled, normals only
-  rotated, as TinyRenderer does); back faces culled; bodies added or removed are picked up;
+* geometry: every visual shape of every body at its current PyBullet pose -- in-memory meshes as
+  registered by the scene builder (:mod:`twin.world.meshes`), OBJ and binary STL files, and the
+  primitives (box, sphere, capsule, cylinder, plane; also the default visual PyBullet gives a
+  collision-only body) tessellated as TinyRenderer tessellates them (:mod:`twin.world.tiny_shapes`);
+  placed at the URDF link frame times the visual frame (for a base, PyBullet's base pose times the
+  inverse local inertial frame), vertices scaled, normals only rotated; back faces culled; bodies
+  added or removed are picked up;
 * samples: TinyRenderer evaluates pixel ``i`` at NDC ``2 i / w - 1`` (not the pixel centre), so the
   projection is shifted by half a pixel; rows are returned top-down;
 * shading, per channel in 0-255: texel ``t = trunc(texel * rgba)``, then ``trunc(ambient t +
   (diffuse max(0, n.l) + specular max(0, r_z)^2) t light_color)`` clipped to 255, with ``n`` the
-  interpolated world normal and ``l`` the normalised light direction; nearest texel lookup with
-  repeat; the texture's first row is the image's last (TinyRenderer flips textures on load);
-  white where nothing is drawn;
+  interpolated world normal and ``l`` the normalised light direction; nearest texel ``(int(fract(u)
+  w), int(fract(v) h))``; the texture's first row is the image's last (TinyRenderer flips textures
+  on load); white where nothing is drawn;
 * depth: the OpenGL window depth, the same convention PyBullet returns.
 
-It does not reproduce TinyRenderer's rasterisation rule at shared edges, its float rounding nor
-its call-parity dependence; images differ from TinyRenderer's at silhouettes and by rare texel
+It does not reproduce TinyRenderer's rasterisation rule at shared edges, its float rounding, its
+call-parity dependence, nor textures named in OBJ material files; images differ from TinyRenderer's at silhouettes and by rare texel
 neighbours (measured in ``tests/test_gl_renderer.py`` and the README).
 """
 
@@ -29,7 +31,8 @@ import pybullet as p
 
 from twin.geometry import invert, pose_from_quat
 from twin.validate import InputError
-from twin.world.meshes import box_mesh, load_obj, mesh_of, texture_path
+from twin.world import tiny_shapes
+from twin.world.meshes import load_obj, mesh_of, texture_path
 
 _VERTEX = """
 #version 330
@@ -38,24 +41,24 @@ uniform mat3 rot;
 in vec3 in_pos;
 in vec3 in_nrm;
 in vec2 in_uv;
-in float in_layer;
+in vec3 in_tex;
 in vec4 in_rgba;
 out vec3 nrm;
 out vec2 uv;
-flat out float layer;
+flat out vec3 tex;
 flat out vec4 rgba;
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
     nrm = rot * in_nrm;
     uv = in_uv;
-    layer = in_layer;
+    tex = in_tex;
     rgba = in_rgba;
 }
 """
 
 _FRAGMENT = """
 #version 330
-uniform sampler2DArray tex;
+uniform sampler2DArray textures;
 uniform vec3 light_dir;
 uniform vec3 light_color;
 uniform float ambient;
@@ -63,11 +66,16 @@ uniform float diffuse;
 uniform float specular;
 in vec3 nrm;
 in vec2 uv;
-flat in float layer;
+flat in vec3 tex;
 flat in vec4 rgba;
 out vec4 color;
 void main() {
-    vec3 texel = layer >= 0.0 ? floor(texture(tex, vec3(fract(uv), layer)).rgb * 255.0 + 0.5) : vec3(255.0);
+    vec3 texel = vec3(255.0);
+    if (tex.x >= 0.0) {  // (layer, width, height)
+        ivec2 size = ivec2(tex.yz + 0.5);
+        ivec2 ij = ivec2(fract(uv) * vec2(size)) % size;
+        texel = floor(texelFetch(textures, ivec3(ij, int(tex.x + 0.5)), 0).rgb * 255.0 + 0.5);
+    }
     vec3 t = floor(texel * rgba.rgb);
     vec3 bn = normalize(nrm);
     vec3 r = normalize(bn * (dot(bn, light_dir) * 2.0) - light_dir);
@@ -77,11 +85,6 @@ void main() {
     color = vec4(min(floor(c), vec3(255.0)), 1.0);
 }
 """
-
-
-def _box(half):
-    V, I, UV, N = box_mesh(half)
-    return V[I], N[I], UV[I]
 
 
 def _transform(geo, T):
@@ -105,7 +108,7 @@ def gl_available() -> bool:
 class GLTiles:
     """Draws perspective tiles of one PyBullet client's world.
 
-    All of a client's textures go into one texture array (they must share one size), the bodies
+    All of a client's textures go into one texture array (smaller ones padded), the bodies
     that have not moved since they were first seen into one vertex buffer in world coordinates, and
     each moving body or link into its own buffer in its frame: about a dozen draws per tile.
 
@@ -151,6 +154,7 @@ class GLTiles:
         """Read every body's visual shapes (again: bodies were added or removed)."""
         self._base_inertial = {}
         self._layers = {}
+        self._images = []
         self._n_bodies = p.getNumBodies(physicsClientId=self.cid)
         parts = self._collect()  # [(body, link, geometry in the link frame)]
         if self._tex is not None:
@@ -167,63 +171,88 @@ class GLTiles:
         self._moving_bodies = set()
         self._build_draws()
 
-    def _layer(self, tid) -> float:
-        if tid is None:
-            return -1.0
-        if tid not in self._layers:
-            self._layers[tid] = float(len(self._layers))
-        return self._layers[tid]
+    def _layer(self, key) -> tuple:
+        """(layer, width, height) of a texture: a PyBullet texture id, or 'checker' (the plane's)."""
+        if key is None:
+            return (-1.0, 0.0, 0.0)
+        if key not in self._layers:
+            if key == "checker":
+                img = tiny_shapes.checker_texture()[::-1]
+            else:
+                import cv2
+
+                path = texture_path(self.cid, key)
+                if path is None:
+                    raise RuntimeError(f"renderer 'gl': texture {key} of client {self.cid} was not registered")
+                img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise RuntimeError(f"renderer 'gl': cannot read texture {path}")
+                img = img[::-1, :, ::-1]  # first row = the image's last, RGB
+            self._layers[key] = (float(len(self._images)), float(img.shape[1]), float(img.shape[0]))
+            self._images.append(np.ascontiguousarray(img))
+        return self._layers[key]
 
     def _texture_array(self):
-        import cv2
-
-        imgs = []
-        for tid in sorted(self._layers, key=self._layers.get):
-            path = texture_path(self.cid, tid)
-            if path is None:
-                raise RuntimeError(f"renderer 'gl': texture {tid} of client {self.cid} was not registered")
-            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if img is None:
-                raise RuntimeError(f"renderer 'gl': cannot read texture {path}")
-            imgs.append(np.ascontiguousarray(img[::-1, :, ::-1]))  # first row = the image's last, RGB
-        if not imgs:
-            imgs = [np.zeros((1, 1, 3), np.uint8)]
-        if len({im.shape for im in imgs}) > 1:
-            raise RuntimeError(f"renderer 'gl': the textures must share one size, got {sorted({im.shape for im in imgs})}")
-        h, w = imgs[0].shape[:2]
-        tex = self.ctx.texture_array((w, h, len(imgs)), 3, np.stack(imgs).tobytes())
+        imgs = self._images or [np.zeros((1, 1, 3), np.uint8)]
+        h = max(im.shape[0] for im in imgs)
+        w = max(im.shape[1] for im in imgs)
+        data = np.zeros((len(imgs), h, w, 3), np.uint8)
+        for k, im in enumerate(imgs):
+            data[k, : im.shape[0], : im.shape[1]] = im
+        tex = self.ctx.texture_array((w, h, len(imgs)), 3, data.tobytes())
         tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
-        tex.repeat_x = tex.repeat_y = True
         return tex
 
+    def _shape(self, body, link, gtype, dims, fname):
+        """(V, N, UV, texture key) of one visual shape in its visual frame, or None (TinyRenderer
+        draws nothing)."""
+        dims = np.asarray(dims, float)
+        if gtype == p.GEOM_MESH and not fname:
+            mv = mesh_of(self.cid, body)
+            if mv is not None:
+                I = mv.indices
+                return mv.vertices[I], mv.normals[I], mv.uvs[I], mv.texture_id
+            if any(c[2] == p.GEOM_MESH for c in p.getCollisionShapeData(body, link, physicsClientId=self.cid)):
+                return None  # the default visual of an in-memory collision mesh: TinyRenderer draws nothing
+            raise RuntimeError(f"renderer 'gl': body {body} has an in-memory mesh that was not registered "
+                               "(create it with twin.world.scenes.add_textured_body)")
+        if gtype == p.GEOM_MESH:
+            name = fname.decode() if isinstance(fname, bytes) else fname
+            mesh = tiny_shapes.load_stl(name) if name.lower().endswith(".stl") else load_obj(name)
+            if mesh is None:
+                return None
+            V, N, UV = mesh
+            return V * dims, N, UV, None
+        if gtype == p.GEOM_BOX:
+            return (*tiny_shapes.box(0.5 * dims), None)
+        if gtype == p.GEOM_SPHERE:
+            return (*tiny_shapes.sphere(float(dims[0])), None)
+        if gtype == p.GEOM_CAPSULE:
+            return (*tiny_shapes.capsule(float(dims[1]), float(dims[0])), None)
+        if gtype == p.GEOM_CYLINDER:
+            return (*tiny_shapes.cylinder(float(dims[1]), float(dims[0])), None)
+        if gtype == p.GEOM_PLANE:
+            return (*tiny_shapes.plane(), "checker")
+        raise RuntimeError(f"renderer 'gl': body {body} link {link}: visual geometry type {gtype} is not supported "
+                           "(boxes, spheres, capsules, cylinders, planes and meshes are)")
+
     def _collect(self):
-        """[(body, link, (V, N, UV, layer, rgba) per vertex in the link frame)] of every visual."""
+        """[(body, link, (V, N, UV, texture (layer, w, h), rgba) per vertex in the link frame)] of
+        every visual."""
         parts = []
         for body in range(p.getNumBodies(physicsClientId=self.cid)):
             body = p.getBodyUniqueId(body, physicsClientId=self.cid)
             for vs in p.getVisualShapeData(body, physicsClientId=self.cid):
                 link, gtype, dims, fname = vs[1], vs[2], vs[3], vs[4]
-                T_fv = pose_from_quat(vs[5], vs[6])
-                rgba, tid = tuple(vs[7]), None
-                if gtype == p.GEOM_MESH and not fname:
-                    mv = mesh_of(self.cid, body)
-                    if mv is None:
-                        raise RuntimeError(f"renderer 'gl': body {body} has an in-memory mesh that was not registered "
-                                           "(create it with twin.world.scenes.add_textured_body)")
-                    I = mv.indices
-                    V, N, UV = mv.vertices[I], mv.normals[I], mv.uvs[I]
-                    tid, rgba = mv.texture_id, mv.rgba
-                    T_fv = np.eye(4)
-                elif gtype == p.GEOM_MESH:
-                    V, N, UV = load_obj(fname.decode() if isinstance(fname, bytes) else fname)
-                    V = V * np.asarray(dims, float)
-                elif gtype == p.GEOM_BOX:
-                    V, N, UV = _box(0.5 * np.asarray(dims, float))
-                else:
-                    raise RuntimeError(f"renderer 'gl': body {body} link {link}: visual geometry type {gtype} "
-                                       "is not supported (meshes and boxes are)")
+                shape = self._shape(body, link, gtype, dims, fname)
+                if shape is None:
+                    continue
+                V, N, UV, key = shape
+                rgba, T_fv = tuple(vs[7]), pose_from_quat(vs[5], vs[6])
+                if gtype == p.GEOM_MESH and not fname:  # registered: vertices and colour in the body frame
+                    rgba, T_fv = mesh_of(self.cid, body).rgba, np.eye(4)
                 n = len(V)
-                geo = (V, N, UV, np.full((n, 1), self._layer(tid)), np.tile(np.asarray(rgba, float), (n, 1)))
+                geo = (V, N, UV, np.tile(self._layer(key), (n, 1)), np.tile(np.asarray(rgba, float), (n, 1)))
                 parts.append((body, link, _transform(geo, T_fv)))
         return parts
 
@@ -247,7 +276,7 @@ class GLTiles:
         data = np.hstack([np.concatenate([g[i] for g in geos]) for i in range(5)]).astype("f4")
         vbo = self.ctx.buffer(data.tobytes())
         self._gpu.append(vbo)
-        return self.ctx.vertex_array(self.prog, [(vbo, "3f 3f 2f 1f 4f", "in_pos", "in_nrm", "in_uv", "in_layer",
+        return self.ctx.vertex_array(self.prog, [(vbo, "3f 3f 2f 3f 4f", "in_pos", "in_nrm", "in_uv", "in_tex",
                                                   "in_rgba")])
 
     def _build_draws(self) -> None:

@@ -1,5 +1,6 @@
 """The OpenGL tile renderer against TinyRenderer: same world, same tiles, same images."""
 
+import cv2
 import numpy as np
 import pybullet as p
 import pytest
@@ -59,6 +60,23 @@ def test_gl_renders_what_tinyrenderer_renders(client, scene):
         assert gl._gl._moving_bodies  # the people were detected as moving and drawn where they are
 
 
+def test_shader_lookup_is_the_remap_of_the_tile_atlas(client):
+    """The fisheye pass reproduces cv2.remap (1/32 px fixed-point bilinear, border 0) of the tile
+    atlas it drew, with the plan's maps: only float rounding may differ."""
+    rig = load_rig(width=128)
+    sc = build_scene(client, "lab", seed=0)
+    gl = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light, renderer="gl"))
+    T = np.eye(4)
+    T[:3, 3] = 0.5 * (np.asarray(sc.free_box[0]) + np.asarray(sc.free_box[1]))
+    out = gl.render([T, T @ make_pose(Rotation.from_euler("y", 70, degrees=True))])
+    for i, li in enumerate(out):
+        plan = gl.plans[i]
+        ref = cv2.remap(gl.atlas(i), plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=0)
+        assert li.image.std() > 5 and np.all(li.image[~plan.content] == 0)
+        assert np.abs(li.image - ref).max() < 1e-3
+
+
 def test_gl_is_deterministic_and_validates(client):
     rig = load_rig(width=96)
     sc = build_scene(client, "lab", seed=0)
@@ -68,6 +86,12 @@ def test_gl_is_deterministic_and_validates(client):
     x = gl.render([T, T])
     y = gl.render([T, T])
     assert all(a.image.tobytes() == b.image.tobytes() for a, b in zip(x, y))
+    # another gl renderer in the same process (its own context) changes nothing, also once closed
+    other = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light, renderer="gl"))
+    w = other.render([T, T])
+    other.close()
+    y = gl.render([T, T])
+    assert all(a.image.tobytes() == b.image.tobytes() == c.image.tobytes() for a, b, c in zip(x, y, w))
     # a body added after the renderer was made is drawn, as TinyRenderer draws it
     tiny = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light))
     T_box = np.eye(4)

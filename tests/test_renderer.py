@@ -1,5 +1,6 @@
 """Dual-fisheye renderer: geometry against the UCM model, seams, rotation, overlap, range,
-lights, determinism (also across processes and with two render workers), snapshot CLI."""
+lights, determinism (also across processes and with two render workers), snapshot CLI. The
+geometry and determinism tests run with both renderers ('gl' only where EGL is available)."""
 
 import json
 import multiprocessing as mp
@@ -13,6 +14,8 @@ from scipy.spatial.transform import Rotation
 from twin.calib import load_rig
 from twin.geometry import make_pose, pose_from_tu
 from twin.world.assembly import ParallelDHRenderer
+from twin.world.gl_renderer import gl_available
+from twin.world.meshes import MeshVisual, register_mesh, register_texture
 from twin.world.renderer import DHRenderer, _view_matrix, plan_lens
 from twin.world.settings import LightSettings, RenderSettings
 from twin.world.client import camera_image, connect_direct, disconnect
@@ -20,6 +23,7 @@ from twin.world.scenes import add_textured_body, build_scene
 
 W = 160
 FLAT = LightSettings(ambient=1.0, diffuse=0.0)  # unlit colours: black markers on the white background
+RENDERERS = ["tiny", pytest.param("gl", marks=pytest.mark.skipif(not gl_available(), reason="no EGL OpenGL"))]
 
 
 def _robot_available():
@@ -64,8 +68,9 @@ def _facing_pose(T_world_lens, d_lens, dist):
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("renderer", RENDERERS)
 @pytest.mark.parametrize("lens", [0, 1])
-def test_box_corners_project_onto_rendered_corners(client, lens):
+def test_box_corners_project_onto_rendered_corners(client, lens, renderer):
     """X-corners (two black boxes touching at a corner) spread over the whole field of view, so
     that every cube tile is exercised: the corner located in the rendered image (cv2.cornerSubPix)
     is where UnifiedCamera.project puts the 3D corner, within 1 px, without bias."""
@@ -80,7 +85,7 @@ def test_box_corners_project_onto_rendered_corners(client, lens):
         add_textured_body(client, [((s / 2, s / 2, 0.001), (s / 2, s / 2, 0)), ((s / 2, s / 2, 0.001), (-s / 2, -s / 2, 0))],
                           None, Tm, rgba=(0, 0, 0, 1), collision=False)
         corners.append(Tm[:3, 3])
-    r = DHRenderer(client, [cam])
+    r = DHRenderer(client, [cam], RenderSettings(renderer=renderer))
     li = r.render([T], light=FLAT)[0]
     img = np.where(li.mask, li.image, 255.0).astype(np.float32)
     C = (np.c_[np.array(corners), np.ones(len(corners))] @ np.linalg.inv(T).T)[:, :3]
@@ -102,7 +107,8 @@ def test_box_corners_project_onto_rendered_corners(client, lens):
     assert np.all(np.abs(errs.mean(axis=0)) < 0.15), f"biased: {errs.mean(axis=0)}"
 
 
-def test_box_silhouette_matches_projection(client):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_box_silhouette_matches_projection(client, renderer):
     """A black box: rendered silhouette vs the model's (ray-box intersection through
     UnifiedCamera.unproject); pixels that disagree all touch the predicted boundary (< 1 px)."""
     cam = load_rig(width=W).cameras[0]
@@ -114,7 +120,7 @@ def test_box_silhouette_matches_projection(client):
         Tb = _facing_pose(T, d, dist)
         add_textured_body(client, [((he, he, he), (0, 0, 0))], None, Tb, rgba=(0, 0, 0, 1), collision=False)
         boxes.append((np.linalg.inv(Tb) @ T, he))  # T_box_lens
-    li = DHRenderer(client, [cam]).render([T], light=FLAT)[0]
+    li = DHRenderer(client, [cam], RenderSettings(renderer=renderer)).render([T], light=FLAT)[0]
     u, v = cam.pixel_grid()
     X = cam.unproject(np.stack([u.ravel(), v.ravel()], 1))
     ok = np.isfinite(X[:, 0])
@@ -166,7 +172,11 @@ def _smooth_sphere(client, radius=3.0):
     vis = p.createVisualShape(p.GEOM_MESH, vertices=np.array(V).tolist(), indices=I, uvs=UV,
                               normals=np.array(N).tolist(), physicsClientId=client)
     body = p.createMultiBody(0, -1, vis, physicsClientId=client)
-    p.changeVisualShape(body, -1, textureUniqueId=p.loadTexture(path, physicsClientId=client), physicsClientId=client)
+    tex = p.loadTexture(path, physicsClientId=client)
+    p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=client)
+    # what renderer 'gl' reads back (PyBullet cannot return an in-memory mesh)
+    register_texture(client, tex, path)
+    register_mesh(client, body, MeshVisual(np.array(V), np.array(I), np.array(UV), np.array(N), tex, (1.0, 1.0, 1.0, 1.0)))
 
 
 def _seam_stats(img, mask, tile):
@@ -182,12 +192,13 @@ def _seam_stats(img, mask, tile):
     return out
 
 
-def test_no_seam_between_cube_tiles(client):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_no_seam_between_cube_tiles(client, renderer):
     """A smooth texture stays smooth across tile seams: second differences across a seam are no
     larger than elsewhere (and the statistic does flag a 1 px misregistration of one tile)."""
     cam = load_rig(width=W).cameras[0]
     _smooth_sphere(client)
-    r = DHRenderer(client, [cam])
+    r = DHRenderer(client, [cam], RenderSettings(renderer=renderer))
     T = make_pose(Rotation.from_euler("xyz", [20, -30, 10], degrees=True), [0, 0, 0])
     li = r.render([T], light=LightSettings(direction=(0.3, 0.5, 0.8), ambient=0.7, diffuse=0.3))[0]
     plan = r.plans[0]
@@ -201,18 +212,19 @@ def test_no_seam_between_cube_tiles(client):
     # negative control: the same statistic on an image with one tile shifted by 1 px
     mx2 = mx.copy()
     mx2[tile == 1] += 1.0
-    broken = cv2.remap(r._atlas[0], mx2, my, cv2.INTER_LINEAR)
+    broken = cv2.remap(r.atlas(0), mx2, my, cv2.INTER_LINEAR)
     stats = _seam_stats(broken, li.mask, tile)
     assert any(m >= 1.3 or q >= 1.25 for m, q in stats), stats
 
 
+@pytest.mark.parametrize("renderer", RENDERERS)
 @pytest.mark.parametrize("angle_deg", [90.0, 30.0])
-def test_rotation_about_optical_axis_rotates_image(client, angle_deg):
+def test_rotation_about_optical_axis_rotates_image(client, angle_deg, renderer):
     """Rendering with the lens rotated about its optical axis = resampling the first rendering
     through the camera model (residual only at un-antialiased edges)."""
     cam = load_rig(width=128).cameras[0]
     build_scene(client, "lab", seed=0)
-    r = DHRenderer(client, [cam])
+    r = DHRenderer(client, [cam], RenderSettings(renderer=renderer))
     T = make_pose(Rotation.from_euler("xyz", [80, 10, 30], degrees=True), [0.3, 0.0, 1.3])
     Rz = make_pose(Rotation.from_euler("z", angle_deg, degrees=True))
     A = r.render([T])[0]
@@ -231,7 +243,8 @@ def test_rotation_about_optical_axis_rotates_image(client, angle_deg):
     assert np.median(d) < 2.5
 
 
-def test_overlap_point_seen_by_both_lenses(client):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_overlap_point_seen_by_both_lenses(client, renderer):
     """A marker ~93 deg from both optical axes (behind both lens planes, between the lenses)
     appears in both images where each lens model projects it."""
     rig = load_rig(width=W)
@@ -254,7 +267,7 @@ def test_overlap_point_seen_by_both_lenses(client):
     assert all(91.5 < a < 95.0 for a in angles), angles
     s = 0.012
     add_textured_body(client, [((s, s, s), (0, 0, 0))], None, make_pose(None, P), rgba=(0, 0, 0, 1), collision=False)
-    out = DHRenderer(client, rig.cameras).render(T_wl, light=FLAT)
+    out = DHRenderer(client, rig.cameras, RenderSettings(renderer=renderer)).render(T_wl, light=FLAT)
     for cam, T, li in zip(rig.cameras, T_wl, out):
         q = cam.project((np.linalg.inv(T) @ np.append(P, 1.0))[None, :3])[0]
         iu, iv = int(round(q[0])), int(round(q[1]))
@@ -267,7 +280,8 @@ def test_overlap_point_seen_by_both_lenses(client):
         assert np.hypot(cu - q[0], cv_ - q[1]) < 1.0
 
 
-def test_range_matches_true_distance(client):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_range_matches_true_distance(client, renderer):
     """Per-pixel range from the depth buffer vs the exact distance to the walls of a box room."""
     lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([3.0, 2.5, 2.8])
     c, he = (lo + hi) / 2, (hi - lo) / 2
@@ -281,7 +295,7 @@ def test_range_matches_true_distance(client):
             add_textured_body(client, [(h + (0.2 * (np.arange(3) != axis)), ce)], None, np.eye(4), rgba=(0.7, 0.7, 0.7, 1))
     cam = load_rig(width=W).cameras[1]
     T = _lens_pose(t=(0.4, 0.3, 1.1))
-    li = DHRenderer(client, [cam]).render([T], with_range=True)[0]
+    li = DHRenderer(client, [cam], RenderSettings(renderer=renderer)).render([T], with_range=True)[0]
     u, v = cam.pixel_grid()
     X = cam.unproject(np.stack([u.ravel(), v.ravel()], 1)) @ T[:3, :3].T  # world directions
     o = T[:3, 3]
@@ -359,12 +373,13 @@ def test_mask_and_plan():
 
 def _render_lab(args):
     """Build the lab (and the arm when asked) in a fresh client and render one pair."""
-    width, with_robot, time_s = args
+    width, with_robot, time_s, renderer = args
     import pybullet as pb
 
     from twin.calib import load_rig as _load
     from twin.world.renderer import DHRenderer as _R
     from twin.world.scenes import build_scene as _build
+    from twin.world.settings import RenderSettings as _S
 
     from twin.world.client import connect_direct as _connect
 
@@ -382,13 +397,17 @@ def _render_lab(args):
         else:
             T_wf = pose_from_tu(0.5 * (sc.free_box[0] + sc.free_box[1]), [0, 90, 0])
             poses = [T_wf @ T for T in rig.T_flange_camera]
-        return [(li.image, li.range_m) for li in _R(cid, rig.cameras).render(poses, with_range=True)]
+        r = _R(cid, rig.cameras, _S(renderer=renderer))
+        out = [(li.image, li.range_m) for li in r.render(poses, with_range=True)]
+        r.close()
+        return out
     finally:
         pb.disconnect(cid)
 
 
-def test_deterministic_same_pose_and_across_processes():
-    args = (96, _robot_available(), 7.25)
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_deterministic_same_pose_and_across_processes(renderer):
+    args = (96, _robot_available(), 7.25, renderer)
     a = _render_lab(args)
     b = _render_lab(args)
     ctx = mp.get_context("spawn")
@@ -400,7 +419,8 @@ def test_deterministic_same_pose_and_across_processes():
     assert a[0][0].std() > 10  # not a blank image
 
 
-def test_parallel_workers_bit_identical_to_single_process(client):
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_parallel_workers_bit_identical_to_single_process(client, renderer):
     width = 96
     rig = load_rig(width=width)
     sc = build_scene(client, "lab_people", seed=0)
@@ -409,8 +429,9 @@ def test_parallel_workers_bit_identical_to_single_process(client):
         from twin.world.robot import A0509
 
         robot = A0509.load(client, T_world_base=sc.T_world_base)
-    single = DHRenderer(client, rig.cameras)
-    with ParallelDHRenderer(rig.cameras, scene=sc, robot=robot) as par:
+    settings = RenderSettings(renderer=renderer)
+    single = DHRenderer(client, rig.cameras, settings)
+    with ParallelDHRenderer(rig.cameras, settings, scene=sc, robot=robot) as par:
         for k, t_s in enumerate((0.0, 4.5)):
             sc.set_time(t_s)
             if robot is not None:

@@ -1,5 +1,19 @@
-"""The DHRenderer's tiles drawn with OpenGL (moderngl on EGL; Mesa's llvmpipe on a CPU-only
-machine) instead of PyBullet's TinyRenderer, from the same PyBullet world.
+"""Renderer 'gl': the DHRenderer's fisheye images drawn with OpenGL (moderngl on EGL; Mesa's
+llvmpipe on a CPU-only machine) instead of PyBullet's TinyRenderer, from the same PyBullet world.
+
+Per lens, two passes and one read-back, no CPU resampling:
+
+1. the lens's cube-face tiles (:func:`twin.world.renderer.plan_lens`: the same off-axis frusta,
+   sizes and atlas layout TinyRenderer renders) are drawn into one grey float atlas texture, one
+   viewport and scissor per tile, each fragment's grey level (BT.601 weights) and range (distance
+   from the lens centre to the interpolated surface point) written at once;
+2. a W x W pass applies the UCM lookup: the plan's remap tables (``UnifiedCamera.unproject`` per
+   pixel centre -> tile sample coordinates, in 1/32 px fixed point as ``cv2.convertMaps`` makes
+   them) are integer textures, and each fisheye pixel is the bilinear blend of its four atlas
+   samples with the weights and summation order of ``cv2.remap`` (``INTER_LINEAR``, constant
+   border 0); the range blends the same way, NaN when a neighbour sees nothing (depth 1).
+
+Only the grey image (and, when asked, the range map) is read back, as float32.
 
 What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
 
@@ -10,21 +24,23 @@ What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read t
   placed at the URDF link frame times the visual frame (for a base, PyBullet's base pose times the
   inverse local inertial frame), vertices scaled, normals only rotated; back faces culled; bodies
   added or removed are picked up;
-* samples: TinyRenderer evaluates pixel ``i`` at NDC ``2 i / w - 1`` (not the pixel centre), so the
-  projection is shifted by half a pixel; rows are returned top-down;
+* samples: TinyRenderer evaluates pixel ``i`` at NDC ``2 i / w - 1`` (not the pixel centre), so each
+  tile's projection is shifted by half a pixel; rows are top-down;
 * shading, per channel in 0-255: texel ``t = trunc(texel * rgba)``, then ``trunc(ambient t +
   (diffuse max(0, n.l) + specular max(0, r_z)^2) t light_color)`` clipped to 255, with ``n`` the
   interpolated world normal and ``l`` the normalised light direction; nearest texel ``(int(fract(u)
   w), int(fract(v) h))``; the texture's first row is the image's last (TinyRenderer flips textures
-  on load); white where nothing is drawn;
-* depth: the OpenGL window depth, the same convention PyBullet returns.
+  on load); white where nothing is drawn.
 
 It does not reproduce TinyRenderer's rasterisation rule at shared edges, its float rounding, its
-call-parity dependence, nor textures named in OBJ material files; images differ from TinyRenderer's at silhouettes and by rare texel
-neighbours (measured in ``tests/test_gl_renderer.py`` and the README).
+call-parity dependence, nor textures named in OBJ material files; images differ from
+TinyRenderer's at silhouettes and by rare texel neighbours (measured in
+``tests/test_gl_renderer.py`` and ``docs/renderer.md``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
@@ -33,63 +49,121 @@ from twin.geometry import invert, pose_from_quat
 from twin.validate import InputError
 from twin.world import tiny_shapes
 from twin.world.meshes import load_obj, mesh_of, texture_path
+from twin.world.settings import GREY_WEIGHTS
 
-_VERTEX = """
+#: Largest number of parts (the static world + moving bodies and links) one draw call takes.
+MAX_PARTS = 120
+
+# Part 0 is the static world (identity model), parts 1... the bodies and links that move; the
+# arrays hold the model and clip matrices of the parts of one draw.
+_SCENE_VS = """
 #version 330
-uniform mat4 mvp;
-uniform mat3 rot;
+uniform mat4 model[{NP}];
+uniform mat4 mvp[{NP}];
 in vec3 in_pos;
 in vec3 in_nrm;
 in vec2 in_uv;
 in vec3 in_tex;
 in vec4 in_rgba;
+in float in_part;
 out vec3 nrm;
+out vec3 wpos;
 out vec2 uv;
 flat out vec3 tex;
 flat out vec4 rgba;
 void main() {
-    gl_Position = mvp * vec4(in_pos, 1.0);
-    nrm = rot * in_nrm;
+    int part = int(in_part + 0.5);
+    gl_Position = mvp[part] * vec4(in_pos, 1.0);
+    nrm = mat3(model[part]) * in_nrm;
+    wpos = (model[part] * vec4(in_pos, 1.0)).xyz;
     uv = in_uv;
     tex = in_tex;
     rgba = in_rgba;
 }
 """
 
-_FRAGMENT = """
-#version 330
+_SCENE_FS = """
+#version 400
 uniform sampler2DArray textures;
 uniform vec3 light_dir;
 uniform vec3 light_color;
 uniform float ambient;
 uniform float diffuse;
 uniform float specular;
+uniform vec3 grey_w;
+uniform vec3 eye;
 in vec3 nrm;
+in vec3 wpos;
 in vec2 uv;
 flat in vec3 tex;
 flat in vec4 rgba;
-out vec4 color;
+layout(location = 0) out float grey;
+layout(location = 1) out float range;
 void main() {
     vec3 texel = vec3(255.0);
-    if (tex.x >= 0.0) {  // (layer, width, height)
+    if (tex.x >= 0.0) {
         ivec2 size = ivec2(tex.yz + 0.5);
-        ivec2 ij = ivec2(fract(uv) * vec2(size)) % size;
+        ivec2 ij = ivec2(fract(uv) * vec2(size));
+        ij -= size * ivec2(greaterThanEqual(ij, size));  // wrap fract(u) = 1 (rounding)
         texel = floor(texelFetch(textures, ivec3(ij, int(tex.x + 0.5)), 0).rgb * 255.0 + 0.5);
     }
     vec3 t = floor(texel * rgba.rgb);
     vec3 bn = normalize(nrm);
     vec3 r = normalize(bn * (dot(bn, light_dir) * 2.0) - light_dir);
-    float spec = pow(max(r.z, 0.0), 2.0);
+    float rz = max(r.z, 0.0);
+    float spec = rz * rz;
     float dif = max(0.0, dot(bn, light_dir));
-    vec3 c = ambient * t + (diffuse * dif + specular * spec) * t * light_color;
-    color = vec4(min(floor(c), vec3(255.0)), 1.0);
+    vec3 c = min(floor(ambient * t + (diffuse * dif + specular * spec) * t * light_color), vec3(255.0));
+    precise float g = c.r * grey_w.r + c.g * grey_w.g + c.b * grey_w.b;
+    grey = g;
+    range = length(wpos - eye);
 }
 """
 
+_QUAD_VS = """
+#version 330
+in vec2 in_xy;
+void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
+"""
 
-def _transform(geo, T):
-    V, N, UV, L, C = geo
-    return V @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T, UV, L, C
+# cv2.remap (INTER_LINEAR, float source, BORDER_CONSTANT 0) of the atlas with CV_16SC2 maps: per
+# pixel ``lookup`` holds the atlas point between its four samples (x, y of textureGather, GL rows)
+# and the 1/32 px fractions (fx, fy); x < 0 where the pixel has no content.
+_REMAP_FS = """
+#version 400
+uniform sampler2D atlas_grey;
+uniform sampler2D atlas_range;
+uniform sampler2D atlas_depth;
+uniform sampler2D lookup;
+uniform bool with_range;
+layout(location = 0) out float grey;
+layout(location = 1) out float range;
+void main() {
+    vec4 q = texelFetch(lookup, ivec2(gl_FragCoord.xy), 0);  // output rows are read back top-down
+    range = uintBitsToFloat(0x7fc00000u);
+    if (q.x < 0.0) {
+        grey = 0.0;
+        return;
+    }
+    float fx = q.z, fy = q.w;
+    float w0 = (1.0 - fy) * (1.0 - fx);
+    float w1 = (1.0 - fy) * fx;
+    float w2 = fy * (1.0 - fx);
+    float w3 = fy * fx;
+    // gather: x (x0, y0), y (x0 + 1, y0), z (x0 + 1, y0 + 1), w (x0, y0 + 1) in top-down atlas rows
+    vec4 g = textureGather(atlas_grey, q.xy);
+    precise float v = g.x * w0 + g.y * w1 + g.w * w2 + g.z * w3;
+    grey = v;
+    if (with_range) {
+        vec4 d = textureGather(atlas_depth, q.xy);
+        if (all(lessThan(d, vec4(1.0)))) {
+            vec4 r = textureGather(atlas_range, q.xy);
+            precise float rr = r.x * w0 + r.y * w1 + r.w * w2 + r.z * w3;
+            range = rr;
+        }
+    }
+}
+"""
 
 
 class GLUnavailable(InputError):
@@ -105,12 +179,90 @@ def gl_available() -> bool:
         return False
 
 
-class GLTiles:
-    """Draws perspective tiles of one PyBullet client's world.
+_CURRENT = [None]  # the GLTiles whose context was made current last in this process
 
-    All of a client's textures go into one texture array (smaller ones padded), the bodies
-    that have not moved since they were first seen into one vertex buffer in world coordinates, and
-    each moving body or link into its own buffer in its frame: about a dozen draws per tile.
+
+def _current(method):
+    """Run a GLTiles method with its context current (several renderers may share a process; the
+    switch costs a flush, so it is made only when another context was current)."""
+
+    def wrapper(self, *args, **kwargs):
+        if _CURRENT[0] is not self:
+            self.ctx.__enter__()  # left current: no exit
+            _CURRENT[0] = self
+        return method(self, *args, **kwargs)
+
+    wrapper.__name__, wrapper.__doc__ = method.__name__, method.__doc__
+    return wrapper
+
+
+def _transform(geo, T):
+    V, N, UV, X, C = geo
+    return V @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T, UV, X, C
+
+
+def _indexed(rows: np.ndarray):
+    """Unindexed vertex rows (3M, k) -> (unique rows, int32 indices), the triangles and their
+    vertex order unchanged (rows equal bit for bit are one vertex: the vertex shader runs once)."""
+    keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return np.ascontiguousarray(rows[first]), inverse.astype(np.int32).ravel()
+
+
+def _lookup(plan) -> np.ndarray:
+    """(H, W, 4) float32 per fisheye pixel: the textureGather point of its four atlas samples in
+    GL's bottom-up rows and its 1/32 px fractions, from the plan's cv2 maps (x = -1: no content).
+
+    Raises:
+        ValueError: a content pixel whose four samples are not all inside the atlas (the plan
+            keeps them inside their tile).
+    """
+    A_h, A_w = plan.atlas_shape
+    sx = plan.map1[..., 0].astype(np.int64)
+    sy = plan.map1[..., 1].astype(np.int64)
+    f = plan.map2.astype(np.int64)
+    out = np.zeros(plan.content.shape + (4,), np.float32)
+    inside = (sx >= 0) & (sy >= 0) & (sx + 1 < A_w) & (sy + 1 < A_h)
+    if np.any(plan.content & ~inside):
+        raise ValueError("a fisheye pixel samples outside the tile atlas")
+    out[..., 0] = np.where(plan.content, (sx + 1) / A_w, -1.0)
+    out[..., 1] = (A_h - 1 - sy) / A_h
+    out[..., 2] = (f & 31) / 32.0
+    out[..., 3] = (f >> 5) / 32.0
+    return out
+
+
+def _background_grey() -> float:
+    """The grey of white (255, 255, 255) as the scene shader sums it (float32, in order)."""
+    w = GREY_WEIGHTS
+    c = np.float32(255.0)
+    return float(np.float32(np.float32(c * w[0]) + np.float32(c * w[1])) + np.float32(c * w[2]))
+
+
+@dataclass
+class _Lens:
+    """GPU resources of one lens plan: the atlas (grey, range, depth), the remap tables and the
+    W x W output; tile rectangles in GL window coordinates (rows bottom-up)."""
+
+    rects: list
+    clip: np.ndarray  # (T, 4, 4) per tile: half-pixel shift @ projection @ (eye <- lens)
+    size: tuple  # (W, H)
+    objs: list
+    fbo_grey: object
+    fbo_both: object
+    out_grey: object
+    out_both: object
+    atlas: tuple  # (grey, range, depth) textures
+    lookup: object  # (H, W) RGBA32F texture: see _REMAP_FS
+
+
+class GLTiles:
+    """Draws the fisheye images of one PyBullet client's world (one :meth:`lens` per camera plan,
+    then :meth:`fisheye` per acquisition).
+
+    All of a client's textures go into one texture array, the bodies that have not moved since they
+    were first seen into world coordinates and every moving body or link into its own frame, all in
+    one vertex buffer drawn once per tile.
 
     Args:
         client_id: the PyBullet client whose bodies are drawn (poses read at every :meth:`sync`).
@@ -127,9 +279,14 @@ class GLTiles:
         except ImportError as exc:  # pragma: no cover - depends on the install
             raise GLUnavailable("renderer 'gl' needs moderngl: pip install 'twin[gl]'") from exc
         try:
-            return moderngl, moderngl.create_standalone_context(backend="egl")
+            ctx = moderngl.create_standalone_context(backend="egl")
         except Exception as exc:  # pragma: no cover - depends on the machine
             raise GLUnavailable(f"renderer 'gl': no EGL OpenGL context on this machine ({exc})") from exc
+        if ctx.version_code < 400:  # pragma: no cover - depends on the machine
+            version = ctx.info.get("GL_VERSION")
+            ctx.release()
+            raise GLUnavailable(f"renderer 'gl' needs OpenGL 4.0, this machine's EGL driver gives {version}")
+        return moderngl, ctx
 
     @classmethod
     def check(cls) -> None:
@@ -138,13 +295,19 @@ class GLTiles:
 
     def __init__(self, client_id: int):
         moderngl, self.ctx = self._context()
+        _CURRENT[0] = self
         self._mgl = moderngl
         self.cid = int(client_id)
-        self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        self._fbos = {}
+        self._progs = {}
+        self.remap = self.ctx.program(vertex_shader=_QUAD_VS, fragment_shader=_REMAP_FS)
+        self._quad_vbo = self.ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
+        self._quad = self.ctx.vertex_array(self.remap, [(self._quad_vbo, "2f", "in_xy")])
+        for k, name in enumerate(("atlas_grey", "atlas_range", "atlas_depth", "lookup")):
+            self.remap[name].value = 2 + k
+        self._lenses = []
         self._tex = None
+        self._gpu = []
         self._load_world()
-        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.depth_func = "<="  # TinyRenderer: a later triangle at equal depth wins
         self.renderer_info = dict(self.ctx.info)
 
@@ -272,27 +435,48 @@ class GLTiles:
         st = p.getLinkState(body, link, physicsClientId=self.cid)
         return pose_from_quat(st[4], st[5])
 
-    def _vao(self, geos):
-        data = np.hstack([np.concatenate([g[i] for g in geos]) for i in range(5)]).astype("f4")
-        vbo = self.ctx.buffer(data.tobytes())
-        self._gpu.append(vbo)
-        return self.ctx.vertex_array(self.prog, [(vbo, "3f 3f 2f 3f 4f", "in_pos", "in_nrm", "in_uv", "in_tex",
-                                                  "in_rgba")])
+    def _program(self, n: int):
+        """The scene program for draws of up to ``n`` parts (compiled once per size)."""
+        if n not in self._progs:
+            prog = self.ctx.program(vertex_shader=_SCENE_VS.replace("{NP}", str(n)), fragment_shader=_SCENE_FS)
+            prog["textures"].value = 0
+            prog["grey_w"].value = tuple(float(w) for w in GREY_WEIGHTS)
+            self._progs[n] = prog
+        return self._progs[n]
 
     def _build_draws(self) -> None:
-        for obj in getattr(self, "_gpu", []):
+        """Vertex buffers of up to MAX_PARTS parts each: the static bodies in world coordinates
+        (part 0), each moving body or link in its frame (parts 1...)."""
+        for obj in self._gpu:
             obj.release()
         self._gpu = []
-        static, self._moving = [], []
+        static, moving = [], []
         for (body, link), geos in self._parts.items():
             if link < 0 and body not in self._moving_bodies and body not in self._multi_link:
                 T = pose_from_quat(*self._static_raw[body]) @ self._base_inertial_of(body)
                 static += [_transform(g, T) for g in geos]
             else:
-                self._moving.append(((body, link), self._vao(geos)))
-        self._static = self._vao(static) if static else None
-        self._gpu += [vao for _, vao in self._moving] + ([self._static] if self._static is not None else [])
+                moving.append(((body, link), geos))
+        self._moving = [key for key, _ in moving]
+        blocks = [static] + [geos for _, geos in moving]
+        self._n_parts = len(blocks)
+        self._draws = []  # (vao, program, first part, number of parts)
+        for lo in range(0, len(blocks), MAX_PARTS):
+            chunk = blocks[lo : lo + MAX_PARTS]
+            rows = [np.hstack([g[0], g[1], g[2], g[3], g[4], np.full((len(g[0]), 1), float(k))])
+                    for k, geos in enumerate(chunk) for g in geos]
+            if not rows:
+                continue
+            prog = self._program(min(MAX_PARTS, -(-len(chunk) // 16) * 16))
+            verts, index = _indexed(np.concatenate(rows).astype("f4"))
+            vbo, ibo = self.ctx.buffer(verts.tobytes()), self.ctx.buffer(index.tobytes())
+            vao = self.ctx.vertex_array(
+                prog, [(vbo, "3f 3f 2f 3f 4f 1f", "in_pos", "in_nrm", "in_uv", "in_tex", "in_rgba", "in_part")],
+                ibo, 4)
+            self._gpu += [vbo, ibo, vao]
+            self._draws.append((vao, prog, lo, len(chunk)))
 
+    @_current
     def sync(self) -> None:
         """Read the current world pose of every body or link that can move; a one-link body
         found away from where it was first seen is drawn on its own from then on. Bodies added or
@@ -304,66 +488,120 @@ class GLTiles:
         if moved:
             self._moving_bodies |= moved
             self._build_draws()
-        self._model = [self._frame_pose(*key) for key, _ in self._moving]
+        self._model = np.stack([np.eye(4)] + [self._frame_pose(*key) for key in self._moving])
 
-    # -- drawing ------------------------------------------------------------------------------
+    # -- lenses -------------------------------------------------------------------------------
 
-    def _fbo(self, w, h):
-        if (w, h) not in self._fbos:
-            color = self.ctx.renderbuffer((w, h), 4, dtype="f4")
-            depth = self.ctx.depth_renderbuffer((w, h))
-            self._fbos[(w, h)] = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
-        return self._fbos[(w, h)]
+    @_current
+    def lens(self, plan) -> _Lens:
+        """The GPU resources for one lens plan (:func:`twin.world.renderer.plan_lens`)."""
+        ctx, mgl = self.ctx, self._mgl
+        A_h, A_w = plan.atlas_shape
+        H, W = plan.content.shape
+        rects, clip = [], []
+        for t in plan.tiles:
+            rects.append((int(t.x0), int(A_h - t.y0 - t.height), int(t.width), int(t.height)))
+            S = np.eye(4)
+            S[0, 3], S[1, 3] = 1.0 / t.width, 1.0 / t.height  # sample where TinyRenderer does (pixel corners)
+            P = np.asarray(t.proj, float).reshape(4, 4).T
+            E = np.eye(4)
+            E[:3, :3] = np.asarray(t.R_lens_eye, float).T  # eye <- lens
+            clip.append(S @ P @ E)
+        grey = ctx.texture((A_w, A_h), 1, dtype="f4")
+        rng = ctx.texture((A_w, A_h), 1, dtype="f4")
+        depth = ctx.depth_texture((A_w, A_h))
+        depth.compare_func = ""
+        look = ctx.texture((W, H), 4, _lookup(plan).tobytes(), dtype="f4")
+        for tex in (grey, rng, depth, look):
+            tex.filter = (mgl.NEAREST, mgl.NEAREST)
+        out_g = ctx.renderbuffer((W, H), 1, dtype="f4")
+        out_r = ctx.renderbuffer((W, H), 1, dtype="f4")
+        fbos = (ctx.framebuffer([grey], depth), ctx.framebuffer([grey, rng], depth),
+                ctx.framebuffer([out_g]), ctx.framebuffer([out_g, out_r]))
+        lens = _Lens(rects, np.stack(clip), (W, H), [*fbos, grey, rng, depth, look, out_g, out_r], *fbos,
+                     (grey, rng, depth), look)
+        self._lenses.append(lens)
+        return lens
 
-    def tile(self, width: int, height: int, view: list, proj: list, light, with_depth: bool = False):
-        """One tile: ((height, width, 3) float32 RGB 0-255 rows top-down, (height, width) float32
-        OpenGL depth or None). ``view`` and ``proj`` are column-major 4x4 lists as for
-        ``getCameraImage``; ``light`` a :class:`twin.world.settings.LightSettings`. Call
-        :meth:`sync` after the world moved."""
-        V = np.asarray(view, float).reshape(4, 4).T
-        P = np.asarray(proj, float).reshape(4, 4).T
-        S = np.eye(4)
-        S[0, 3], S[1, 3] = 1.0 / width, 1.0 / height  # sample where TinyRenderer does (pixel corners)
-        PV = S @ P @ V
-        fbo = self._fbo(width, height)
+    @staticmethod
+    def _padded(mats, n: int) -> bytes:
+        """Column-major float32 bytes of (k, 4, 4) matrices padded to n."""
+        out = np.zeros((n, 4, 4), "f4")
+        out[: len(mats)] = mats.transpose(0, 2, 1)
+        return out.tobytes()
+
+    @_current
+    def fisheye(self, lens: _Lens, T_world_lens, light, with_range: bool = False):
+        """One lens: ((H, W) float32 grey levels 0-255, (H, W) float32 range in m or None), rows
+        top-down; 0 (NaN) where the plan has no content. ``light`` is a
+        :class:`twin.world.settings.LightSettings`. Call :meth:`sync` after the world moved."""
+        ctx, mgl = self.ctx, self._mgl
+        T = np.asarray(T_world_lens, float)
+        W, H = lens.size
+        fbo = lens.fbo_both if with_range else lens.fbo_grey
         fbo.use()
-        self.ctx.viewport = (0, 0, width, height)
-        fbo.clear(255.0, 255.0, 255.0, 1.0, depth=1.0)
-        ld = np.asarray(light.direction, float)
-        ld = ld / np.linalg.norm(ld)
-        pr = self.prog
-        pr["light_dir"].value = tuple(ld)
-        pr["light_color"].value = tuple(map(float, light.color))
-        pr["ambient"].value = float(light.ambient)
-        pr["diffuse"].value = float(light.diffuse)
-        pr["specular"].value = float(light.specular)
-        self._tex.use(0)
-        mvp, rot = pr["mvp"], pr["rot"]
-        if self._static is not None:
-            mvp.write(PV.T.astype("f4").tobytes())
-            rot.write(np.eye(3, dtype="f4").tobytes())
-            self._static.render()
-        for (_, vao), M in zip(self._moving, self._model):
-            mvp.write((PV @ M).T.astype("f4").tobytes())
-            rot.write(np.ascontiguousarray(M[:3, :3].T).astype("f4").tobytes())
-            vao.render()
-        rgb = np.frombuffer(fbo.read(components=3, dtype="f4"), dtype=np.float32).reshape(height, width, 3)[::-1]
-        depth = None
-        if with_depth:
-            depth = np.frombuffer(fbo.read(attachment=-1, components=1, dtype="f4"),
-                                  dtype=np.float32).reshape(height, width)[::-1]
-        return rgb, depth
+        ctx.scissor = None
+        ctx.viewport = (0, 0, fbo.width, fbo.height)
+        g0 = _background_grey()
+        fbo.clear(g0, g0, g0, 1.0, depth=1.0)
+        if self._draws:
+            ctx.enable_only(mgl.DEPTH_TEST | mgl.CULL_FACE)
+            ld = np.asarray(light.direction, float)
+            ld = ld / np.linalg.norm(ld)
+            for _, pr, _, _ in self._draws:
+                pr["light_dir"].value = tuple(ld)
+                pr["light_color"].value = tuple(map(float, light.color))
+                pr["ambient"].value = float(light.ambient)
+                pr["diffuse"].value = float(light.diffuse)
+                pr["specular"].value = float(light.specular)
+                pr["eye"].value = tuple(map(float, T[:3, 3]))
+            self._tex.use(0)
+            M = self._model  # (P, 4, 4)
+            clip = (lens.clip @ invert(T))[:, None] @ M[None]  # (tiles, P, 4, 4): tile clip <- part frame
+            for t, rect in enumerate(lens.rects):
+                ctx.viewport = rect
+                ctx.scissor = rect
+                for vao, pr, lo, n in self._draws:
+                    size = pr["mvp"].array_length
+                    pr["model"].write(self._padded(M[lo : lo + n], size))
+                    pr["mvp"].write(self._padded(clip[t, lo : lo + n], size))
+                    vao.render()
+            ctx.scissor = None
+        out = lens.out_both if with_range else lens.out_grey
+        out.use()
+        ctx.viewport = (0, 0, W, H)
+        ctx.enable_only(mgl.NOTHING)
+        for k, tex in enumerate((*lens.atlas, lens.lookup)):
+            tex.use(2 + k)
+        self.remap["with_range"].value = bool(with_range)
+        self._quad.render(mgl.TRIANGLES)
+        image = np.empty((H, W), np.float32)
+        out.read_into(image, components=1, attachment=0, dtype="f4")
+        rng = None
+        if with_range:
+            rng = np.empty((H, W), np.float32)
+            out.read_into(rng, components=1, attachment=1, dtype="f4")
+        return image, rng
+
+    @_current
+    def atlas(self, lens: _Lens) -> np.ndarray:
+        """The grey atlas of the lens's last :meth:`fisheye` as (rows top-down) float32, the
+        layout of ``plan_lens``'s tables (for tests)."""
+        grey = lens.atlas[0]
+        a = np.frombuffer(grey.read(), np.float32).reshape(grey.height, grey.width)
+        return a[::-1].copy()
 
     def close(self) -> None:
         """Release every GPU object and the context (also at garbage collection)."""
         if getattr(self, "ctx", None) is None:
             return
         objs = list(getattr(self, "_gpu", []))
-        if getattr(self, "_tex", None) is not None:
-            objs.append(self._tex)
-        for fbo in getattr(self, "_fbos", {}).values():
-            objs += [fbo] + list(fbo.color_attachments) + [fbo.depth_attachment]
-        for obj in objs + [getattr(self, "prog", None)]:
+        for lens in getattr(self, "_lenses", []):
+            objs += lens.objs
+        objs += list(getattr(self, "_progs", {}).values())
+        objs += [getattr(self, k, None) for k in ("_tex", "_quad", "_quad_vbo", "remap")]
+        self.ctx.__enter__()
+        for obj in objs:
             try:
                 if obj is not None:
                     obj.release()
@@ -374,6 +612,10 @@ class GLTiles:
         except Exception:  # noqa: BLE001 - best effort at teardown
             pass
         self.ctx = None
+        if _CURRENT[0] is self:
+            _CURRENT[0] = None
+        elif _CURRENT[0] is not None:  # closed (e.g. collected) while another renderer was current
+            _CURRENT[0].ctx.__enter__()
 
     def __del__(self):
         self.close()

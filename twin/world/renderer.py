@@ -272,12 +272,15 @@ class DHRenderer:
             m.setflags(write=False)
             self.masks.append(m)
         self._gl = None
+        self._atlas, self._ratlas = [], []
         if self.settings.renderer == "gl":
             from twin.world.gl_renderer import GLTiles
 
             self._gl = GLTiles(self.client_id)
-        self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
-        self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
+            self._gl_lenses = [self._gl.lens(pl) for pl in self.plans]
+        else:
+            self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
+            self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
         self.reset_stats()
 
     def close(self) -> None:
@@ -307,18 +310,21 @@ class DHRenderer:
     def render_lens(self, i: int, T_world_lens, light: LightSettings | None = None, with_range: bool = False) -> LensImage:
         t_start = time.perf_counter()
         light = self.settings.light if light is None else light
-        kw = light.pybullet_kwargs()
         T = np.asarray(T_world_lens, dtype=float)
         plan = self.plans[i]
+        if self._gl is not None:
+            self._gl.sync()
+            image, rng = self._gl.fisheye(self._gl_lenses[i], T, light, with_range)
+            self._count(plan, 0, time.perf_counter() - t_start, t_start)
+            return LensImage(image, self.masks[i], rng)
+        kw = light.pybullet_kwargs()
         atlas = self._atlas[i]
         ratlas = self._ratlas[i]
         n, f = self.settings.near_m, self.settings.far_m
         t_gc = 0.0
         cid = self.client_id
         pads = 0
-        if self._gl is not None:
-            self._gl.sync()
-        elif self.settings.history_guard and camera_calls(cid) % 2:
+        if self.settings.history_guard and camera_calls(cid) % 2:
             t0 = time.perf_counter()
             camera_image(cid, 1, 1, _GUARD_VIEW, plan.tiles[0].proj, kw)
             t_gc += time.perf_counter() - t0
@@ -327,15 +333,10 @@ class DHRenderer:
             view = _view_matrix(T, tile.R_lens_eye)
             t0 = time.perf_counter()
             sl = atlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
-            if self._gl is not None:
-                rgb, depth = self._gl.tile(tile.width, tile.height, view, tile.proj, light, with_range)
-                t_gc += time.perf_counter() - t0
-                np.matmul(rgb, GREY_WEIGHTS, out=sl)
-            else:
-                _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
-                t_gc += time.perf_counter() - t0
-                rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
-                np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
+            _, _, rgba, depth, _ = camera_image(cid, tile.width, tile.height, view, tile.proj, kw)
+            t_gc += time.perf_counter() - t0
+            rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
+            np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
             if with_range:
                 d = np.asarray(depth, dtype=np.float32).reshape(tile.height, tile.width)
                 z = (n * f) / (f - (f - n) * d.astype(np.float64))
@@ -348,6 +349,10 @@ class DHRenderer:
             rng = cv2.remap(ratlas, plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                             borderValue=float("nan"))
             rng[~plan.content] = np.nan
+        self._count(plan, pads, t_gc, t_start)
+        return LensImage(image, self.masks[i], rng)
+
+    def _count(self, plan, pads: int, t_gc: float, t_start: float) -> None:
         st = self.stats
         st["renders"] += 1
         st["calls"] += len(plan.tiles) + pads
@@ -355,7 +360,10 @@ class DHRenderer:
         st["pixels"] += plan.pixels
         st["t_getcam_s"] += t_gc
         st["t_total_s"] += time.perf_counter() - t_start
-        return LensImage(image, self.masks[i], rng)
+
+    def atlas(self, i: int) -> np.ndarray:
+        """Lens ``i``'s grey tile atlas of its last render (the layout of its plan's remap tables)."""
+        return self._gl.atlas(self._gl_lenses[i]) if self._gl is not None else self._atlas[i]
 
     def describe(self) -> dict:
         """Planned work per lens (for run summaries and the bench)."""

@@ -57,9 +57,8 @@ MAX_PARTS = 120
 # Part 0 is the static world (identity model), parts 1... the bodies and links that move; the
 # arrays hold the model and clip matrices of the parts of one draw.
 _SCENE_VS = """
-#version 330
-uniform mat4 model[{NP}];
-uniform mat4 mvp[{NP}];
+uniform mat4 model[NP];
+uniform mat4 mvp[NP];
 in vec3 in_pos;
 in vec3 in_nrm;
 in vec2 in_uv;
@@ -67,15 +66,19 @@ in vec3 in_tex;
 in vec4 in_rgba;
 in float in_part;
 out vec3 nrm;
-out vec3 wpos;
 out vec2 uv;
 flat out vec3 tex;
 flat out vec4 rgba;
+#ifdef WITH_RANGE
+out vec3 wpos;
+#endif
 void main() {
     int part = int(in_part + 0.5);
     gl_Position = mvp[part] * vec4(in_pos, 1.0);
     nrm = mat3(model[part]) * in_nrm;
+#ifdef WITH_RANGE
     wpos = (model[part] * vec4(in_pos, 1.0)).xyz;
+#endif
     uv = in_uv;
     tex = in_tex;
     rgba = in_rgba;
@@ -83,40 +86,46 @@ void main() {
 """
 
 _SCENE_FS = """
-#version 400
-uniform sampler2DArray textures;
+uniform usampler2DArray textures;
 uniform vec3 light_dir;
 uniform vec3 light_color;
 uniform float ambient;
 uniform float diffuse;
 uniform float specular;
 uniform vec3 grey_w;
-uniform vec3 eye;
 in vec3 nrm;
-in vec3 wpos;
 in vec2 uv;
 flat in vec3 tex;
 flat in vec4 rgba;
 layout(location = 0) out float grey;
+#ifdef WITH_RANGE
+uniform vec3 eye;
+in vec3 wpos;
 layout(location = 1) out float range;
+#endif
 void main() {
     vec3 texel = vec3(255.0);
-    if (tex.x >= 0.0) {
-        ivec2 size = ivec2(tex.yz + 0.5);
-        ivec2 ij = ivec2(fract(uv) * vec2(size));
+    if (tex.x >= 0.0) {  // (layer, width, height)
+        ivec2 size = ivec2(tex.yz);
+        ivec2 ij = ivec2(fract(uv) * tex.yz);
         ij -= size * ivec2(greaterThanEqual(ij, size));  // wrap fract(u) = 1 (rounding)
-        texel = floor(texelFetch(textures, ivec3(ij, int(tex.x + 0.5)), 0).rgb * 255.0 + 0.5);
+        texel = vec3(texelFetch(textures, ivec3(ij, int(tex.x)), 0).rgb);
     }
     vec3 t = floor(texel * rgba.rgb);
     vec3 bn = normalize(nrm);
-    vec3 r = normalize(bn * (dot(bn, light_dir) * 2.0) - light_dir);
-    float rz = max(r.z, 0.0);
-    float spec = rz * rz;
+    float spec = 0.0;
+    if (specular > 0.0) {
+        vec3 r = normalize(bn * (dot(bn, light_dir) * 2.0) - light_dir);
+        float rz = max(r.z, 0.0);
+        spec = rz * rz;
+    }
     float dif = max(0.0, dot(bn, light_dir));
     vec3 c = min(floor(ambient * t + (diffuse * dif + specular * spec) * t * light_color), vec3(255.0));
     precise float g = c.r * grey_w.r + c.g * grey_w.g + c.b * grey_w.b;
     grey = g;
+#ifdef WITH_RANGE
     range = length(wpos - eye);
+#endif
 }
 """
 
@@ -359,10 +368,10 @@ class GLTiles:
         imgs = self._images or [np.zeros((1, 1, 3), np.uint8)]
         h = max(im.shape[0] for im in imgs)
         w = max(im.shape[1] for im in imgs)
-        data = np.zeros((len(imgs), h, w, 3), np.uint8)
+        data = np.zeros((len(imgs), h, w, 4), np.uint8)  # RGBA: whole-word texel loads
         for k, im in enumerate(imgs):
-            data[k, : im.shape[0], : im.shape[1]] = im
-        tex = self.ctx.texture_array((w, h, len(imgs)), 3, data.tobytes())
+            data[k, : im.shape[0], : im.shape[1], :3] = im
+        tex = self.ctx.texture_array((w, h, len(imgs)), 4, data.tobytes(), dtype="u1")
         tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
         return tex
 
@@ -435,14 +444,17 @@ class GLTiles:
         st = p.getLinkState(body, link, physicsClientId=self.cid)
         return pose_from_quat(st[4], st[5])
 
-    def _program(self, n: int):
-        """The scene program for draws of up to ``n`` parts (compiled once per size)."""
-        if n not in self._progs:
-            prog = self.ctx.program(vertex_shader=_SCENE_VS.replace("{NP}", str(n)), fragment_shader=_SCENE_FS)
+    def _program(self, n: int, with_range: bool):
+        """The scene program for draws of up to ``n`` parts, writing the range or not (compiled
+        once per kind)."""
+        key = (n, with_range)
+        if key not in self._progs:
+            head = "#version 400\n#define NP %d\n%s" % (n, "#define WITH_RANGE\n" if with_range else "")
+            prog = self.ctx.program(vertex_shader=head + _SCENE_VS, fragment_shader=head + _SCENE_FS)
             prog["textures"].value = 0
             prog["grey_w"].value = tuple(float(w) for w in GREY_WEIGHTS)
-            self._progs[n] = prog
-        return self._progs[n]
+            self._progs[key] = prog
+        return self._progs[key]
 
     def _build_draws(self) -> None:
         """Vertex buffers of up to MAX_PARTS parts each: the static bodies in world coordinates
@@ -460,21 +472,25 @@ class GLTiles:
         self._moving = [key for key, _ in moving]
         blocks = [static] + [geos for _, geos in moving]
         self._n_parts = len(blocks)
-        self._draws = []  # (vao, program, first part, number of parts)
+        self._draws = []  # ([(vao, program) without, with range], first part, number of parts)
         for lo in range(0, len(blocks), MAX_PARTS):
             chunk = blocks[lo : lo + MAX_PARTS]
             rows = [np.hstack([g[0], g[1], g[2], g[3], g[4], np.full((len(g[0]), 1), float(k))])
                     for k, geos in enumerate(chunk) for g in geos]
             if not rows:
                 continue
-            prog = self._program(min(MAX_PARTS, -(-len(chunk) // 16) * 16))
+            size = min(MAX_PARTS, -(-len(chunk) // 16) * 16)
             verts, index = _indexed(np.concatenate(rows).astype("f4"))
             vbo, ibo = self.ctx.buffer(verts.tobytes()), self.ctx.buffer(index.tobytes())
-            vao = self.ctx.vertex_array(
-                prog, [(vbo, "3f 3f 2f 3f 4f 1f", "in_pos", "in_nrm", "in_uv", "in_tex", "in_rgba", "in_part")],
-                ibo, 4)
-            self._gpu += [vbo, ibo, vao]
-            self._draws.append((vao, prog, lo, len(chunk)))
+            self._gpu += [vbo, ibo]
+            draw = []
+            for with_range in (False, True):
+                prog = self._program(size, with_range)
+                vao = self.ctx.vertex_array(prog, [(vbo, "3f 3f 2f 3f 4f 1f", "in_pos", "in_nrm", "in_uv", "in_tex",
+                                                    "in_rgba", "in_part")], ibo, 4)
+                self._gpu.append(vao)
+                draw.append((vao, prog))
+            self._draws.append((draw, lo, len(chunk)))
 
     @_current
     def sync(self) -> None:
@@ -531,61 +547,90 @@ class GLTiles:
         return out.tobytes()
 
     @_current
-    def fisheye(self, lens: _Lens, T_world_lens, light, with_range: bool = False):
-        """One lens: ((H, W) float32 grey levels 0-255, (H, W) float32 range in m or None), rows
-        top-down; 0 (NaN) where the plan has no content. ``light`` is a
-        :class:`twin.world.settings.LightSettings`. Call :meth:`sync` after the world moved."""
+    def fisheye(self, lenses, poses, light, with_range: bool = False) -> list:
+        """Fisheye images of several lenses in one batch (both passes of every lens are queued
+        before the first read-back, so that llvmpipe rasterises a lens while the next is set up;
+        each lens's image is the same as alone).
+
+        Args:
+            lenses: :meth:`lens` results.
+            poses: the lenses' 4x4 poses in the world.
+            light: a :class:`twin.world.settings.LightSettings`.
+            with_range: also return the range maps.
+
+        Returns:
+            [((H, W) float32 grey levels 0-255, (H, W) float32 range in m or None)] per lens, rows
+            top-down; 0 (NaN) where a plan has no content. Call :meth:`sync` after the world moved.
+        """
+        for lens, T in zip(lenses, poses):
+            self._atlas_pass(lens, np.asarray(T, float), light, with_range)
+        for lens in lenses:
+            self._lookup_pass(lens, with_range)
+        out = []
+        for lens in lenses:
+            W, H = lens.size
+            fbo = lens.out_both if with_range else lens.out_grey
+            image = np.empty((H, W), np.float32)
+            fbo.read_into(image, components=1, attachment=0, dtype="f4")
+            rng = None
+            if with_range:
+                rng = np.empty((H, W), np.float32)
+                fbo.read_into(rng, components=1, attachment=1, dtype="f4")
+            out.append((image, rng))
+        return out
+
+    def _atlas_pass(self, lens: _Lens, T, light, with_range: bool) -> None:
+        """Queue the lens's tiles into its atlas."""
         ctx, mgl = self.ctx, self._mgl
-        T = np.asarray(T_world_lens, float)
-        W, H = lens.size
         fbo = lens.fbo_both if with_range else lens.fbo_grey
         fbo.use()
         ctx.scissor = None
         ctx.viewport = (0, 0, fbo.width, fbo.height)
         g0 = _background_grey()
         fbo.clear(g0, g0, g0, 1.0, depth=1.0)
-        if self._draws:
-            ctx.enable_only(mgl.DEPTH_TEST | mgl.CULL_FACE)
-            ld = np.asarray(light.direction, float)
-            ld = ld / np.linalg.norm(ld)
-            for _, pr, _, _ in self._draws:
-                pr["light_dir"].value = tuple(ld)
-                pr["light_color"].value = tuple(map(float, light.color))
-                pr["ambient"].value = float(light.ambient)
-                pr["diffuse"].value = float(light.diffuse)
-                pr["specular"].value = float(light.specular)
+        if not self._draws:
+            return
+        ctx.enable_only(mgl.DEPTH_TEST | mgl.CULL_FACE)
+        ld = np.asarray(light.direction, float)
+        ld = ld / np.linalg.norm(ld)
+        draws = [(d[int(with_range)], lo, n) for d, lo, n in self._draws]
+        for (_, pr), _, _ in draws:
+            pr["light_dir"].value = tuple(ld)
+            pr["light_color"].value = tuple(map(float, light.color))
+            pr["ambient"].value = float(light.ambient)
+            pr["diffuse"].value = float(light.diffuse)
+            pr["specular"].value = float(light.specular)
+            if with_range:
                 pr["eye"].value = tuple(map(float, T[:3, 3]))
-            self._tex.use(0)
-            M = self._model  # (P, 4, 4)
-            clip = (lens.clip @ invert(T))[:, None] @ M[None]  # (tiles, P, 4, 4): tile clip <- part frame
-            for t, rect in enumerate(lens.rects):
-                ctx.viewport = rect
-                ctx.scissor = rect
-                for vao, pr, lo, n in self._draws:
-                    size = pr["mvp"].array_length
+        self._tex.use(0)
+        M = self._model  # (P, 4, 4)
+        clip = (lens.clip @ invert(T))[:, None] @ M[None]  # (tiles, P, 4, 4): tile clip <- part frame
+        for t, rect in enumerate(lens.rects):
+            ctx.viewport = rect
+            ctx.scissor = rect
+            for (vao, pr), lo, n in draws:
+                size = pr["mvp"].array_length
+                if t == 0 or len(draws) > 1:
                     pr["model"].write(self._padded(M[lo : lo + n], size))
-                    pr["mvp"].write(self._padded(clip[t, lo : lo + n], size))
-                    vao.render()
-            ctx.scissor = None
+                pr["mvp"].write(self._padded(clip[t, lo : lo + n], size))
+                vao.render()
+        ctx.scissor = None
+
+    def _lookup_pass(self, lens: _Lens, with_range: bool) -> None:
+        """Queue the lens's W x W lookup of its atlas."""
+        ctx, mgl = self.ctx, self._mgl
         out = lens.out_both if with_range else lens.out_grey
         out.use()
-        ctx.viewport = (0, 0, W, H)
+        ctx.viewport = (0, 0, *lens.size)
         ctx.enable_only(mgl.NOTHING)
         for k, tex in enumerate((*lens.atlas, lens.lookup)):
             tex.use(2 + k)
         self.remap["with_range"].value = bool(with_range)
         self._quad.render(mgl.TRIANGLES)
-        image = np.empty((H, W), np.float32)
-        out.read_into(image, components=1, attachment=0, dtype="f4")
-        rng = None
-        if with_range:
-            rng = np.empty((H, W), np.float32)
-            out.read_into(rng, components=1, attachment=1, dtype="f4")
-        return image, rng
 
     @_current
     def atlas(self, lens: _Lens) -> np.ndarray:
-        """The grey atlas of the lens's last :meth:`fisheye` as (rows top-down) float32, the
+        """The grey atlas of the lens's last image as (rows top-down) float32, the
         layout of ``plan_lens``'s tables (for tests)."""
         grey = lens.atlas[0]
         a = np.frombuffer(grey.read(), np.float32).reshape(grey.height, grey.width)

@@ -305,18 +305,28 @@ class DHRenderer:
         """
         if len(T_world_lenses) != len(self.cameras):
             raise ValueError(f"expected {len(self.cameras)} lens poses, got {len(T_world_lenses)}")
+        if self._gl is not None:
+            return self._render_gl(range(len(self.cameras)), T_world_lenses, light, with_range)
         return [self.render_lens(i, T, light, with_range) for i, T in enumerate(T_world_lenses)]
+
+    def _render_gl(self, lenses, poses, light, with_range: bool) -> list:
+        """Renderer 'gl': the lenses in one batch (the same images as one at a time)."""
+        t_start = time.perf_counter()
+        light = self.settings.light if light is None else light
+        self._gl.sync()
+        out = self._gl.fisheye([self._gl_lenses[i] for i in lenses], poses, light, with_range)
+        dt = (time.perf_counter() - t_start) / len(out)
+        for i in lenses:
+            self._count(self.plans[i], 0, dt, dt)
+        return [LensImage(img, self.masks[i], rng) for i, (img, rng) in zip(lenses, out)]
 
     def render_lens(self, i: int, T_world_lens, light: LightSettings | None = None, with_range: bool = False) -> LensImage:
         t_start = time.perf_counter()
+        if self._gl is not None:
+            return self._render_gl([i], [T_world_lens], light, with_range)[0]
         light = self.settings.light if light is None else light
         T = np.asarray(T_world_lens, dtype=float)
         plan = self.plans[i]
-        if self._gl is not None:
-            self._gl.sync()
-            image, rng = self._gl.fisheye(self._gl_lenses[i], T, light, with_range)
-            self._count(plan, 0, time.perf_counter() - t_start, t_start)
-            return LensImage(image, self.masks[i], rng)
         kw = light.pybullet_kwargs()
         atlas = self._atlas[i]
         ratlas = self._ratlas[i]
@@ -349,17 +359,17 @@ class DHRenderer:
             rng = cv2.remap(ratlas, plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                             borderValue=float("nan"))
             rng[~plan.content] = np.nan
-        self._count(plan, pads, t_gc, t_start)
+        self._count(plan, pads, t_gc, time.perf_counter() - t_start)
         return LensImage(image, self.masks[i], rng)
 
-    def _count(self, plan, pads: int, t_gc: float, t_start: float) -> None:
+    def _count(self, plan, pads: int, t_gc: float, t_total: float) -> None:
         st = self.stats
         st["renders"] += 1
         st["calls"] += len(plan.tiles) + pads
         st["guard_calls"] += pads
         st["pixels"] += plan.pixels
         st["t_getcam_s"] += t_gc
-        st["t_total_s"] += time.perf_counter() - t_start
+        st["t_total_s"] += t_total
 
     def atlas(self, i: int) -> np.ndarray:
         """Lens ``i``'s grey tile atlas of its last render (the layout of its plan's remap tables)."""

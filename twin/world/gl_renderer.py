@@ -5,15 +5,18 @@ Per lens, two passes and one read-back, no CPU resampling:
 
 1. the lens's cube-face tiles (:func:`twin.world.renderer.plan_lens`: the same off-axis frusta,
    sizes and atlas layout TinyRenderer renders) are drawn into one grey float atlas texture, one
-   viewport and scissor per tile, each fragment's grey level (BT.601 weights) and range (distance
-   from the lens centre to the interpolated surface point) written at once;
+   viewport and scissor per tile, each fragment's grey level (BT.601 weights, summed in float32 in
+   order) and, when asked, its range (distance from the lens centre to the interpolated surface
+   point) written at once;
 2. a W x W pass applies the UCM lookup: the plan's remap tables (``UnifiedCamera.unproject`` per
-   pixel centre -> tile sample coordinates, in 1/32 px fixed point as ``cv2.convertMaps`` makes
-   them) are integer textures, and each fisheye pixel is the bilinear blend of its four atlas
-   samples with the weights and summation order of ``cv2.remap`` (``INTER_LINEAR``, constant
-   border 0); the range blends the same way, NaN when a neighbour sees nothing (depth 1).
+   pixel centre -> tile sample coordinates, 1/32 px fixed point as ``cv2.convertMaps`` makes them)
+   become one lookup texture (per pixel the point between its four atlas samples and the two
+   fractions), and each fisheye pixel is a ``textureGather`` of the four samples blended with the
+   weights and summation order of ``cv2.remap`` (``INTER_LINEAR``, ``precise``); pixels without
+   content are 0. The range blends the same way, NaN when a neighbour sees nothing (depth 1).
 
-Only the grey image (and, when asked, the range map) is read back, as float32.
+Only the grey image (and, when asked, the range map) is read back, as float32; several lenses are
+queued before the first read-back.
 
 What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
 
@@ -530,6 +533,7 @@ class GLTiles:
         look = ctx.texture((W, H), 4, _lookup(plan).tobytes(), dtype="f4")
         for tex in (grey, rng, depth, look):
             tex.filter = (mgl.NEAREST, mgl.NEAREST)
+            tex.repeat_x = tex.repeat_y = False  # the gathers stay inside: clamping is the cheaper address
         out_g = ctx.renderbuffer((W, H), 1, dtype="f4")
         out_r = ctx.renderbuffer((W, H), 1, dtype="f4")
         fbos = (ctx.framebuffer([grey], depth), ctx.framebuffer([grey, rng], depth),

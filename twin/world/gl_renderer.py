@@ -8,15 +8,15 @@ Per lens, two passes and one read-back, no CPU resampling:
    viewport and scissor per tile, each fragment's grey level (BT.601 weights, summed in float32 in
    order) and, when asked, its range (distance from the lens centre to the interpolated surface
    point) written at once;
-2. a W x W pass applies the UCM lookup: the plan's remap tables (``UnifiedCamera.unproject`` per
+2. a W x W compute pass applies the UCM lookup: the plan's remap tables (``UnifiedCamera.unproject`` per
    pixel centre -> tile sample coordinates, 1/32 px fixed point as ``cv2.convertMaps`` makes them)
    become one lookup texture (per pixel the point between its four atlas samples and the two
    fractions), and each fisheye pixel is a ``textureGather`` of the four samples blended with the
    weights and summation order of ``cv2.remap`` (``INTER_LINEAR``, ``precise``); pixels without
    content are 0. The range blends the same way, NaN when a neighbour sees nothing (depth 1).
 
-Only the grey image (and, when asked, the range map) is read back, as float32; several lenses are
-queued before the first read-back.
+Only the grey image (and, when asked, the range map) is read back, as float32 storage buffers;
+several lenses are queued before the first read-back.
 
 What it reproduces of TinyRenderer (``examples/TinyRenderer`` in bullet3, read to match it):
 
@@ -132,48 +132,47 @@ void main() {
 }
 """
 
-_QUAD_VS = """
-#version 330
-in vec2 in_xy;
-void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
-"""
-
-# cv2.remap (INTER_LINEAR, float source, BORDER_CONSTANT 0) of the atlas with CV_16SC2 maps: per
-# pixel ``lookup`` holds the atlas point between its four samples (x, y of textureGather, GL rows)
-# and the 1/32 px fractions (fx, fy); x < 0 where the pixel has no content.
-_REMAP_FS = """
-#version 400
+# cv2.remap (INTER_LINEAR, float source, BORDER_CONSTANT 0) of the atlas with CV_16SC2 maps, one
+# invocation per fisheye pixel (a compute shader: no rasterisation or interpolation to pay for):
+# ``lookup`` holds the atlas point between the pixel's four samples (x, y of textureGather, GL
+# rows) and the 1/32 px fractions (fx, fy); x < 0 where the pixel has no content. Rows of the
+# output buffers are top-down.
+_LOOKUP_CS = """
+#version 430
+layout(local_size_x = 16, local_size_y = 4) in;
 uniform sampler2D atlas_grey;
 uniform sampler2D atlas_range;
 uniform sampler2D atlas_depth;
 uniform sampler2D lookup;
+uniform ivec2 out_size;
 uniform bool with_range;
-layout(location = 0) out float grey;
-layout(location = 1) out float range;
+layout(std430, binding = 0) writeonly buffer Grey { float grey[]; };
+layout(std430, binding = 1) writeonly buffer Range { float range[]; };
 void main() {
-    vec4 q = texelFetch(lookup, ivec2(gl_FragCoord.xy), 0);  // output rows are read back top-down
-    range = uintBitsToFloat(0x7fc00000u);
-    if (q.x < 0.0) {
-        grey = 0.0;
-        return;
-    }
-    float fx = q.z, fy = q.w;
-    float w0 = (1.0 - fy) * (1.0 - fx);
-    float w1 = (1.0 - fy) * fx;
-    float w2 = fy * (1.0 - fx);
-    float w3 = fy * fx;
-    // gather: x (x0, y0), y (x0 + 1, y0), z (x0 + 1, y0 + 1), w (x0, y0 + 1) in top-down atlas rows
-    vec4 g = textureGather(atlas_grey, q.xy);
-    precise float v = g.x * w0 + g.y * w1 + g.w * w2 + g.z * w3;
-    grey = v;
-    if (with_range) {
-        vec4 d = textureGather(atlas_depth, q.xy);
-        if (all(lessThan(d, vec4(1.0)))) {
+    ivec2 px = ivec2(gl_GlobalInvocationID.xy);
+    if (px.x >= out_size.x || px.y >= out_size.y) return;
+    int k = px.y * out_size.x + px.x;
+    vec4 q = texelFetch(lookup, px, 0);
+    float v = 0.0;
+    float rv = uintBitsToFloat(0x7fc00000u);
+    if (q.x >= 0.0) {
+        float fx = q.z, fy = q.w;
+        float w0 = (1.0 - fy) * (1.0 - fx);
+        float w1 = (1.0 - fy) * fx;
+        float w2 = fy * (1.0 - fx);
+        float w3 = fy * fx;
+        // gather: x (x0, y0), y (x0 + 1, y0), z (x0 + 1, y0 + 1), w (x0, y0 + 1) in top-down atlas rows
+        vec4 g = textureGather(atlas_grey, q.xy);
+        precise float s = g.x * w0 + g.y * w1 + g.w * w2 + g.z * w3;
+        v = s;
+        if (with_range && all(lessThan(textureGather(atlas_depth, q.xy), vec4(1.0)))) {
             vec4 r = textureGather(atlas_range, q.xy);
             precise float rr = r.x * w0 + r.y * w1 + r.w * w2 + r.z * w3;
-            range = rr;
+            rv = rr;
         }
     }
+    grey[k] = v;
+    if (with_range) range[k] = rv;
 }
 """
 
@@ -262,10 +261,10 @@ class _Lens:
     objs: list
     fbo_grey: object
     fbo_both: object
-    out_grey: object
-    out_both: object
+    out_grey: object  # W x H float32 storage buffers
+    out_range: object
     atlas: tuple  # (grey, range, depth) textures
-    lookup: object  # (H, W) RGBA32F texture: see _REMAP_FS
+    lookup: object  # (H, W) RGBA32F texture: see _LOOKUP_CS
 
 
 class GLTiles:
@@ -294,10 +293,10 @@ class GLTiles:
             ctx = moderngl.create_standalone_context(backend="egl")
         except Exception as exc:  # pragma: no cover - depends on the machine
             raise GLUnavailable(f"renderer 'gl': no EGL OpenGL context on this machine ({exc})") from exc
-        if ctx.version_code < 400:  # pragma: no cover - depends on the machine
+        if ctx.version_code < 430:  # pragma: no cover - depends on the machine
             version = ctx.info.get("GL_VERSION")
             ctx.release()
-            raise GLUnavailable(f"renderer 'gl' needs OpenGL 4.0, this machine's EGL driver gives {version}")
+            raise GLUnavailable(f"renderer 'gl' needs OpenGL 4.3, this machine's EGL driver gives {version}")
         return moderngl, ctx
 
     @classmethod
@@ -311,9 +310,7 @@ class GLTiles:
         self._mgl = moderngl
         self.cid = int(client_id)
         self._progs = {}
-        self.remap = self.ctx.program(vertex_shader=_QUAD_VS, fragment_shader=_REMAP_FS)
-        self._quad_vbo = self.ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
-        self._quad = self.ctx.vertex_array(self.remap, [(self._quad_vbo, "2f", "in_xy")])
+        self.remap = self.ctx.compute_shader(_LOOKUP_CS)
         for k, name in enumerate(("atlas_grey", "atlas_range", "atlas_depth", "lookup")):
             self.remap[name].value = 2 + k
         self._lenses = []
@@ -534,12 +531,10 @@ class GLTiles:
         for tex in (grey, rng, depth, look):
             tex.filter = (mgl.NEAREST, mgl.NEAREST)
             tex.repeat_x = tex.repeat_y = False  # the gathers stay inside: clamping is the cheaper address
-        out_g = ctx.renderbuffer((W, H), 1, dtype="f4")
-        out_r = ctx.renderbuffer((W, H), 1, dtype="f4")
-        fbos = (ctx.framebuffer([grey], depth), ctx.framebuffer([grey, rng], depth),
-                ctx.framebuffer([out_g]), ctx.framebuffer([out_g, out_r]))
+        out_g, out_r = ctx.buffer(reserve=4 * W * H), ctx.buffer(reserve=4 * W * H)
+        fbos = (ctx.framebuffer([grey], depth), ctx.framebuffer([grey, rng], depth))
         lens = _Lens(rects, np.stack(clip), (W, H), [*fbos, grey, rng, depth, look, out_g, out_r], *fbos,
-                     (grey, rng, depth), look)
+                     out_g, out_r, (grey, rng, depth), look)
         self._lenses.append(lens)
         return lens
 
@@ -570,16 +565,16 @@ class GLTiles:
             self._atlas_pass(lens, np.asarray(T, float), light, with_range)
         for lens in lenses:
             self._lookup_pass(lens, with_range)
+        self.ctx.memory_barrier()
         out = []
         for lens in lenses:
             W, H = lens.size
-            fbo = lens.out_both if with_range else lens.out_grey
             image = np.empty((H, W), np.float32)
-            fbo.read_into(image, components=1, attachment=0, dtype="f4")
+            lens.out_grey.read_into(image)
             rng = None
             if with_range:
                 rng = np.empty((H, W), np.float32)
-                fbo.read_into(rng, components=1, attachment=1, dtype="f4")
+                lens.out_range.read_into(rng)
             out.append((image, rng))
         return out
 
@@ -621,16 +616,15 @@ class GLTiles:
         ctx.scissor = None
 
     def _lookup_pass(self, lens: _Lens, with_range: bool) -> None:
-        """Queue the lens's W x W lookup of its atlas."""
-        ctx, mgl = self.ctx, self._mgl
-        out = lens.out_both if with_range else lens.out_grey
-        out.use()
-        ctx.viewport = (0, 0, *lens.size)
-        ctx.enable_only(mgl.NOTHING)
+        """Queue the lens's W x W lookup of its atlas into its output buffers."""
+        W, H = lens.size
         for k, tex in enumerate((*lens.atlas, lens.lookup)):
             tex.use(2 + k)
+        lens.out_grey.bind_to_storage_buffer(0)
+        lens.out_range.bind_to_storage_buffer(1)
+        self.remap["out_size"].value = (W, H)
         self.remap["with_range"].value = bool(with_range)
-        self._quad.render(mgl.TRIANGLES)
+        self.remap.run((W + 15) // 16, (H + 3) // 4)
 
     @_current
     def atlas(self, lens: _Lens) -> np.ndarray:
@@ -648,7 +642,7 @@ class GLTiles:
         for lens in getattr(self, "_lenses", []):
             objs += lens.objs
         objs += list(getattr(self, "_progs", {}).values())
-        objs += [getattr(self, k, None) for k in ("_tex", "_quad", "_quad_vbo", "remap")]
+        objs += [getattr(self, k, None) for k in ("_tex", "remap")]
         self.ctx.__enter__()
         for obj in objs:
             try:

@@ -90,6 +90,7 @@ def test_gl_is_deterministic_and_validates(client):
     other = DHRenderer(client, rig.cameras, RenderSettings(light=sc.base_light, renderer="gl"))
     w = other.render([T, T])
     other.close()
+    assert gl_available()  # probes with a context of its own
     y = gl.render([T, T])
     assert all(a.image.tobytes() == b.image.tobytes() == c.image.tobytes() for a, b, c in zip(x, y, w))
     # a body added after the renderer was made is drawn, as TinyRenderer draws it

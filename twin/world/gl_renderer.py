@@ -303,6 +303,8 @@ class GLTiles:
     def check(cls) -> None:
         """Raise :class:`GLUnavailable` (with the reason) if renderer 'gl' cannot run here."""
         cls._context()[1].release()
+        if _CURRENT[0] is not None:  # the probe context was current for a moment
+            _CURRENT[0].ctx.__enter__()
 
     def __init__(self, client_id: int):
         moderngl, self.ctx = self._context()

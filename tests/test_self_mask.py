@@ -15,12 +15,19 @@ from twin.geometry import make_pose, pose_from_tu
 from twin.photometric import FeatureConfig
 from twin.runfile import parse_run
 from twin.world.assembly import open_world
+from twin.world.gl_renderer import gl_available
+from twin.world.settings import RenderSettings
 
 
-def test_renderer_marks_the_arm_and_leaves_the_image_unchanged():
+RENDERERS = ["tiny"] + (["gl"] if gl_available() else [])
+
+
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_renderer_marks_the_arm_and_leaves_the_image_unchanged(renderer):
     rig = load_rig(width=96)
-    with open_world("lab", 0, robot=True, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera) as arm, \
-            open_world("lab", 0, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera) as bare:
+    st = RenderSettings(renderer=renderer)
+    with open_world("lab", 0, robot=True, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera, settings=st) as arm, \
+            open_world("lab", 0, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera, settings=st) as bare:
         arm.robot.set_joint_positions(arm.robot.named_configuration("ready"))
         T = arm.robot.flange_pose()
         plain, marked, without = arm.render(T), arm.render(T, robot_mask=True), bare.render(T)
@@ -31,6 +38,21 @@ def test_renderer_marks_the_arm_and_leaves_the_image_unchanged():
         differs = np.abs(a.image - c.image) > 1.0            # where the arm changes the image
         assert not (differs & a.mask & ~m).any()             # ... it is marked
         assert differs[m & a.mask].mean() > 0.5
+
+
+@pytest.mark.skipif(not gl_available(), reason="renderer 'gl' is not available")
+def test_both_renderers_mark_the_same_pixels():
+    """gl's mask is the tiny path's (cv2.remap of the segmentation's 0/1 atlas > 0) but at the few
+    edge pixels where the two rasterisers differ."""
+    rig = load_rig(width=160)
+    masks = {}
+    for r in ("tiny", "gl"):
+        with open_world("lab", 0, robot=True, cameras=rig.cameras, T_flange_lens=rig.T_flange_camera,
+                        settings=RenderSettings(renderer=r)) as w:
+            w.robot.set_joint_positions(w.robot.named_configuration("ready"))
+            masks[r] = [a.robot_mask for a in w.render(w.robot.flange_pose(), robot_mask=True)]
+    for a, b in zip(masks["tiny"], masks["gl"]):
+        assert a.sum() > 1000 and (a != b).sum() <= 0.002 * a.sum() + 2
 
 
 @pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm"])

@@ -272,13 +272,16 @@ class DHRenderer:
             m.setflags(write=False)
             self.masks.append(m)
         self._gl = None
+        self._atlas, self._ratlas = [], []
         if self.settings.renderer == "gl":
             from twin.world.gl_renderer import GLTiles
 
             self._gl = GLTiles(self.client_id)
-        self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
-        self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
-        self._matlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
+            self._gl_lenses = [self._gl.lens(pl) for pl in self.plans]
+        else:
+            self._atlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
+            self._ratlas = [np.full(pl.atlas_shape, np.nan, np.float32) for pl in self.plans]
+            self._matlas = [np.zeros(pl.atlas_shape, np.float32) for pl in self.plans]
         self.reset_stats()
 
     def close(self) -> None:
@@ -305,17 +308,33 @@ class DHRenderer:
         """
         if len(T_world_lenses) != len(self.cameras):
             raise ValueError(f"expected {len(self.cameras)} lens poses, got {len(T_world_lenses)}")
+        if self._gl is not None:
+            return self._render_gl(range(len(self.cameras)), T_world_lenses, light, with_range, mask_bodies)
         return [self.render_lens(i, T, light, with_range, mask_bodies) for i, T in enumerate(T_world_lenses)]
+
+    def _render_gl(self, lenses, poses, light, with_range: bool, mask_bodies=()) -> list:
+        """Renderer 'gl': the lenses in one batch (the same images as one at a time)."""
+        t_start = time.perf_counter()
+        light = self.settings.light if light is None else light
+        self._gl.sync()
+        out = self._gl.fisheye([self._gl_lenses[i] for i in lenses], poses, light, with_range, mask_bodies)
+        dt = (time.perf_counter() - t_start) / len(out)
+        for i in lenses:
+            self._count(self.plans[i], 0, dt, dt)
+        return [LensImage(img, self.masks[i], rng, None if mk is None else mk > 0)
+                for i, (img, rng, mk) in zip(lenses, out)]
 
     def render_lens(self, i: int, T_world_lens, light: LightSettings | None = None, with_range: bool = False,
                     mask_bodies=()) -> LensImage:
         """One lens (see :meth:`render`); ``mask_bodies``: body ids whose pixels come back as the
         image's ``robot_mask`` (True where one of them is seen, also partly)."""
         t_start = time.perf_counter()
+        if self._gl is not None:
+            return self._render_gl([i], [T_world_lens], light, with_range, mask_bodies)[0]
         light = self.settings.light if light is None else light
-        kw = light.pybullet_kwargs()
         T = np.asarray(T_world_lens, dtype=float)
         plan = self.plans[i]
+        kw = light.pybullet_kwargs()
         atlas = self._atlas[i]
         ratlas = self._ratlas[i]
         n, f = self.settings.near_m, self.settings.far_m
@@ -323,13 +342,9 @@ class DHRenderer:
         cid = self.client_id
         pads = 0
         seg = bool(mask_bodies)
-        if seg and self._gl is not None:
-            raise NotImplementedError("renderer 'gl' does not produce a robot mask")
         matlas = self._matlas[i] if seg else None
         bodies = np.asarray(sorted(mask_bodies), dtype=np.int32)
-        if self._gl is not None:
-            self._gl.sync()
-        elif self.settings.history_guard and camera_calls(cid) % 2:
+        if self.settings.history_guard and camera_calls(cid) % 2:
             t0 = time.perf_counter()
             camera_image(cid, 1, 1, _GUARD_VIEW, plan.tiles[0].proj, kw)
             t_gc += time.perf_counter() - t0
@@ -338,18 +353,13 @@ class DHRenderer:
             view = _view_matrix(T, tile.R_lens_eye)
             t0 = time.perf_counter()
             sl = atlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
-            if self._gl is not None:
-                rgb, depth = self._gl.tile(tile.width, tile.height, view, tile.proj, light, with_range)
-                t_gc += time.perf_counter() - t0
-                np.matmul(rgb, GREY_WEIGHTS, out=sl)
-            else:
-                _, _, rgba, depth, ids = camera_image(cid, tile.width, tile.height, view, tile.proj, kw, seg)
-                t_gc += time.perf_counter() - t0
-                rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
-                np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
-                if seg:
-                    ids = np.asarray(ids, dtype=np.int32).reshape(tile.height, tile.width)
-                    matlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width] = np.isin(ids, bodies)
+            _, _, rgba, depth, ids = camera_image(cid, tile.width, tile.height, view, tile.proj, kw, seg)
+            t_gc += time.perf_counter() - t0
+            rgba = np.asarray(rgba, dtype=np.uint8).reshape(tile.height, tile.width, 4)
+            np.matmul(rgba[..., :3], GREY_WEIGHTS, out=sl, casting="unsafe")
+            if seg:
+                ids = np.asarray(ids, dtype=np.int32).reshape(tile.height, tile.width)
+                matlas[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width] = np.isin(ids, bodies)
             if with_range:
                 d = np.asarray(depth, dtype=np.float32).reshape(tile.height, tile.width)
                 z = (n * f) / (f - (f - n) * d.astype(np.float64))
@@ -366,14 +376,21 @@ class DHRenderer:
         if seg:
             robot = cv2.remap(matlas, plan.map1, plan.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                               borderValue=0) > 0
+        self._count(plan, pads, t_gc, time.perf_counter() - t_start)
+        return LensImage(image, self.masks[i], rng, robot)
+
+    def _count(self, plan, pads: int, t_gc: float, t_total: float) -> None:
         st = self.stats
         st["renders"] += 1
         st["calls"] += len(plan.tiles) + pads
         st["guard_calls"] += pads
         st["pixels"] += plan.pixels
         st["t_getcam_s"] += t_gc
-        st["t_total_s"] += time.perf_counter() - t_start
-        return LensImage(image, self.masks[i], rng, robot)
+        st["t_total_s"] += t_total
+
+    def atlas(self, i: int) -> np.ndarray:
+        """Lens ``i``'s grey tile atlas of its last render (the layout of its plan's remap tables)."""
+        return self._gl.atlas(self._gl_lenses[i]) if self._gl is not None else self._atlas[i]
 
     def describe(self) -> dict:
         """Planned work per lens (for run summaries and the bench)."""

@@ -312,7 +312,8 @@ class ArmPlant:
                 q = q + target * h
                 r.set_joint_positions(q)
             self._time += h
-            viol, mg = self.monitor.check(iteration, self._time, full=(k == n - 1))
+            # obstacles were synced at the start of the frame and do not move within it
+            viol, mg = self.monitor.check(iteration, self._time, full=(k == n - 1), sync=False)
             if k == n - 1 or viol is not None:
                 self._margins = mg
             if viol is not None:

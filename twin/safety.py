@@ -14,16 +14,25 @@ Checks, in this order, each giving one :class:`twin.records.Violation` kind:
     * ``collision``: a link closer than ``env_collision_margin_m`` to an obstacle body.
 
 Cost. Distances come from PyBullet getClosestPoints with a query distance (0.3 m; ``inf`` beyond),
-cached per pair with the joint positions of their query. A pair is re-queried only if its distance
-could have fallen below its margin since, by the bound
-``|d(q) - d(q_ref)| <= sum_i |q_i - q_ref,i| * R_i``, where R_i bounds the distance of the moving
-link's collision geometry from joint i's axis (from the kinematic chain and the links' AABBs) and
-the sum runs over the joints between the two links (up to the link, for a static obstacle). No
-violation is missed. A *substep* check (``full=False``) stops there; a *full* check (the frame's last
-substep) also queries pairs until the minimum distances it reports are exact. Obstacles may move
-between camera frames (scripted occluders): :meth:`SafetyMonitor.sync_obstacles` (called by every
-full check and by ArmPlant at the start of every frame) re-queries the pairs of every obstacle whose
-base pose changed; within a frame they are static.
+cached per pair with the joint positions of their query. A pair is queried only when a lower bound
+on its distance says it could be inside its margin. Two bounds, both valid for every pair:
+
+    * analytic (:func:`segment_distances`, :func:`convex_gap_bounds`): every collision element of
+      the URDF as a capsule or a box (a cylinder inside a capsule), every obstacle as its collision
+      boxes (its AABB for other shapes); capsule-capsule distances are exact, the others
+      separating-axis lower bounds; less :data:`BOUND_GAP_M` for PyBullet's own rounding;
+    * kinematic, between two checks: ``|d(q) - d(q_ref)| <= sum_i |q_i - q_ref,i| * R_i``, where R_i
+      bounds the distance of the moving link's collision geometry from joint i's axis (from the
+      kinematic chain and the links' AABBs) and the sum runs over the joints between the two links
+      (up to the link, for a static obstacle). It lets a substep check stop after one scalar test.
+
+No violation is missed. A *substep* check (``full=False``) stops there; a *full* check (the frame's
+last substep), and any check that finds a violation, also queries pairs in the order of their
+bounds until the minimum distances it reports are exact. Obstacles may move between camera frames
+(scripted occluders): :meth:`SafetyMonitor.sync_obstacles` (called by every full check unless told
+otherwise, and by ArmPlant at the start of every frame) forgets the distances of every obstacle
+whose base pose changed; within a frame they are static. Obstacles out of the arm's reach plus the
+query distance are never queried (their distance is ``inf``).
 
 This module does not import pybullet: it talks to the robot through twin.world.robot.A0509's
 named methods.
@@ -37,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twin.geometry import pose_from_quat
 from twin.records import VIOLATION_KINDS, Violation, cell_box_margin  # noqa: F401 - the records of this module
 from twin.validate import FieldError, boolean, choice, number, vector
 
@@ -66,6 +76,69 @@ DEFAULT_SELF_COLLISION_EXCLUDED = (
 
 #: Points of the rig whose height is checked: the rig (flange) origin and the two lens centres.
 RIG_POINTS = ("rig_origin", "lens_c1", "lens_c2")
+
+
+#: PyBullet builds a URDF cylinder as the convex hull of an inscribed 32-gon prism with a 1 mm
+#: collision margin around it (measured: distances 1 mm below the nominal cylinder's).
+HULL_MARGIN_M = 0.001
+
+#: Slack (m) between an analytic bound and PyBullet's distance: a pair is queried once its bound is
+#: within its margin plus this gap. PyBullet's capsule distances agree with the bounds to ~1e-9 m
+#: and its boxes and hulls lie inside the proxies (tests/test_safety.py), so 1 mm is headroom.
+BOUND_GAP_M = 0.001
+
+
+# ---------------------------------------------------------------------- analytic distance bounds
+def segment_distances(p1, q1, p2, q2) -> np.ndarray:
+    """Closest distances between the segments [p1, q1] and [p2, q2], row by row ((n, 3) arrays;
+    Ericson, Real-Time Collision Detection, sec. 5.1.9; a zero-length segment is a point)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = (d1 * d1).sum(1), (d2 * d2).sum(1), (d2 * r).sum(1)
+    c, b = (d1 * r).sum(1), (d1 * d2).sum(1)
+    eps = 1e-18
+    pa, pe = a > eps, e > eps
+    a_, e_ = np.where(pa, a, 1.0), np.where(pe, e, 1.0)
+    denom = a * e - b * b
+    clip01 = lambda x: np.minimum(np.maximum(x, 0.0), 1.0)
+    s = np.where(denom > 1e-12 * a_ * e_, clip01((b * f - c * e) / np.where(denom > 0, denom, 1.0)), 0.0)
+    s = np.where(pe, s, clip01(-c / a_))                                 # second segment a point
+    t = np.where(pe, (b * s + f) / e_, 0.0)
+    s = np.where(t < 0.0, clip01(-c / a_), np.where(t > 1.0, clip01((b - c) / a_), s))
+    t = clip01(t)
+    s = np.where(pa, s, 0.0)                                             # first segment a point
+    t = np.where(pa, t, clip01(f / e_) * pe)
+    w = r + d1 * s[:, None] - d2 * t[:, None]
+    return np.sqrt((w * w).sum(1))
+
+
+def convex_gap_bounds(A, B, iterations: int = 2) -> np.ndarray:
+    """Lower bounds on the distances between convex primitives, row by row.
+
+    A primitive is a box core (centre c (n, 3), axes R (n, 3, 3) as columns, half extents E
+    (n, 3)) grown by a radius r (n,): a box has r = 0, a capsule a core of extents (0, 0, a).
+    Any unit axis n bounds the distance from below by the gap of the two projections,
+    ``|n . (c_A - c_B)| - rho_A(n) - rho_B(n)`` with ``rho(n) = sum_i E_i |n . R_i| + r``; the bound
+    is the largest gap over B's face normals and the direction between the cores' points after
+    ``iterations`` alternating projections (exact when those are the closest points). Negative
+    when the primitives may overlap.
+    """
+    cA, RA, EA, rA = A
+    cB, RB, EB, rB = B
+    cr = (RB * (cA - cB)[:, :, None]).sum(1)                        # A's centre in B's frame
+    Rr = (RB[:, :, :, None] * RA[:, :, None, :]).sum(1)             # A's axes in B's frame
+    gap = (np.abs(cr) - EB - (np.abs(Rr) * EA[:, None, :]).sum(2)).max(1)
+    x = np.minimum(np.maximum(cr, -EB), EB)                          # B's point closest to A's centre
+    for _ in range(iterations):
+        loc = np.minimum(np.maximum((Rr * (x - cr)[:, :, None]).sum(1), -EA), EA)
+        y = cr + (Rr * loc[:, None, :]).sum(2)                      # A's core point closest to x
+        x = np.minimum(np.maximum(y, -EB), EB)                       # B's point closest to y
+    n = y - x
+    nn = np.sqrt((n * n).sum(1))
+    ok = nn > 1e-12
+    n = n / np.where(ok, nn, 1.0)[:, None]
+    g = (np.abs((n * cr).sum(1)) - (np.abs((Rr * n[:, :, None]).sum(1)) * EA).sum(1)
+         - (np.abs(n) * EB).sum(1))
+    return np.maximum(gap, np.where(ok, g, -np.inf)) - rA - rB
 
 
 def _pair(a: str, b: str) -> tuple[str, str]:
@@ -237,14 +310,15 @@ class SafetyMonitor:
 
     # ------------------------------------------------------------------ distance bounds
     def _build_bounds(self):
-        """Weights W (pairs x 6): |d(q) - d(q_ref)| <= W @ |q - q_ref| (see the module docstring)."""
+        """Weights W (pairs x 6) of the kinematic bound ``|d(q) - d(q_ref)| <= W @ |q - q_ref|``
+        (module docstring), each link's reach from the J1 axis point, and the analytic proxies."""
         r = self.robot
         chain = ["base_link"] + [f"link_{i}" for i in range(1, 7)]
         o = np.array([r.link_pose(n)[:3, 3] for n in chain])      # joint i's axis passes through o[i]
         seg = np.linalg.norm(np.diff(o, axis=0), axis=1)            # |o[k+1] - o[k]|, configuration-free
         links = set(self.config.self_collision_links) | set(self.config.env_collision_links)
         depth = {ln: r.arm_joint_count_above(ln) for ln in links}
-        R = {}
+        R, reach = {}, {}
         for ln in links:
             k = depth[ln]
             lo, hi = r.link_aabb(ln)
@@ -252,6 +326,8 @@ class SafetyMonitor:
             ext = float(np.max(np.linalg.norm(corners - o[k], axis=1)))
             # R[ln][i-1] bounds the distance of ln's geometry from joint i's axis, i = 1..k
             R[ln] = np.array([seg[i:k].sum() + ext if i <= k else 0.0 for i in range(1, 7)])
+            # every point of ln lies within reach[ln] of o[1] (on the J1 axis, fixed in the world)
+            reach[ln] = float(seg[1:k].sum() + ext) if k >= 1 else ext + float(seg[0])
         self._depth = depth
         ns, ne = len(self.self_pairs), len(self.env_pairs)
         W = np.zeros((ns + ne, 6))
@@ -267,9 +343,141 @@ class SafetyMonitor:
         self._ns = ns
         self._pair_margin = np.array([self.config.self_collision_margin_m] * ns + [self.config.env_collision_margin_m] * ne)
         self._query_body = [None] * ns + [self.obstacles[ob] for _, ob in self.env_pairs]   # None: self pair
+        self._build_proxies(o[1], reach)
+
+    def _build_proxies(self, o1, reach):
+        """The arm's collision elements as capsules and boxes (module docstring), the obstacles'
+        boxes, and the rows (primitive, primitive, pair) of the analytic bounds."""
+        r, cfg = self.robot, self.config
+        geo = r.collision_geometry()
+        used = set(cfg.self_collision_links) | set(cfg.env_collision_links)
+        links = [ln for ln in r.link_names if ln in used]
+        owner, local, ext, rad, prims, unbounded = [], [], [], [], {ln: [] for ln in links}, set()
+        for li, ln in enumerate(links):
+            for kind, size, T in geo.get(ln, []):
+                e, rr = np.zeros(3), 0.0                # core half extents in the shape frame, radius
+                if kind == "box":
+                    e = 0.5 * np.asarray(size, float)
+                elif kind == "capsule":
+                    rr, e[2] = size[0], 0.5 * size[1]
+                elif kind == "cylinder":       # inside the capsule of least protrusion, + PyBullet's margin
+                    rc, hc = size[0], 0.5 * size[1]
+                    u = min(rc, hc)
+                    rr, e[2] = math.hypot(rc, u) + HULL_MARGIN_M, hc - u
+                elif kind == "sphere":
+                    rr = size[0]
+                else:
+                    unbounded.add(ln)
+                    continue
+                prims[ln].append(len(owner))
+                owner.append(li), local.append(T), ext.append(e), rad.append(rr)
+        self._prim_links = links
+        self._prim_owner = np.array(owner, int)
+        self._prim_local = np.array(local).reshape(-1, 4, 4)
+        self._prim_e = np.array(ext).reshape(-1, 3)
+        self._prim_r = np.array(rad, float)
+        is_cap = np.array([not np.any(e[:2]) for e in ext], bool)     # a segment (or point) core
+        # self rows: capsule-capsule (exact) and the others (box second when there is one)
+        cc, gen = [], []
+        for n, (a, b) in enumerate(self.self_pairs):
+            for i in prims[a]:
+                for j in prims[b]:
+                    if is_cap[i] and is_cap[j]:
+                        cc.append((i, j, n))
+                    else:
+                        gen.append((j, i, n) if is_cap[j] else (i, j, n))
+        self._cc = np.array(cc, int).reshape(-1, 3).T
+        self._gen = np.array(gen, int).reshape(-1, 3).T
+        # obstacles: boxes in their base frame (None: their world AABB is used), one block each
+        self._o1 = np.asarray(o1, float)
+        self._ob_ids = list(self.obstacles.values())
+        self._ob_local, blocks, nb = [], [], 0
+        for bid in self._ob_ids:
+            boxes = r.other_body_boxes(bid)
+            self._ob_local.append(boxes)
+            k = 1 if boxes is None else len(boxes)
+            blocks.append(np.arange(nb, nb + k))
+            nb += k
+        self._ob_blocks = blocks
+        self._ob_c, self._ob_R, self._ob_e = np.zeros((nb, 3)), np.tile(np.eye(3), (nb, 1, 1)), np.zeros((nb, 3))
+        self._ob_o1 = np.full(nb, np.inf)            # distance of o1 to each box (m)
+        env = []
+        nl = len(cfg.env_collision_links)
+        for k in range(len(self._ob_ids)):
+            for jl, ln in enumerate(cfg.env_collision_links):
+                for i in prims[ln]:
+                    for j in blocks[k]:
+                        env.append((i, j, self._ns + k * nl + jl, reach[ln]))
+        env = np.array(env, float).reshape(-1, 4).T
+        self._env_all = env[:3].astype(int)
+        self._env_reach = env[3]
+        pair_links = self.self_pairs + [(ln, None) for ln, _ in self.env_pairs]
+        self._unbounded = np.array([a in unbounded or b in unbounded for a, b in pair_links], bool)
+        self._no_rows = np.zeros(len(pair_links), bool)
+        self._rows_from_culling()
+
+    def _rows_from_culling(self):
+        """Active env rows (obstacle boxes within the arm's reach plus the query distance) and the
+        order that reduces all rows to one bound per pair."""
+        keep = self._ob_o1[self._env_all[1]] - self._env_reach <= self.config.query_distance_m + BOUND_GAP_M
+        self._env = self._env_all[:, keep]
+        self._gen_env = np.concatenate([self._gen, self._env], axis=1)
+        pairs = np.concatenate([self._cc[2], self._gen[2], self._env[2]])
+        self._row_order = np.argsort(pairs, kind="stable")
+        sp = pairs[self._row_order]
+        self._row_starts = np.flatnonzero(np.r_[True, sp[1:] != sp[:-1]]) if len(sp) else np.zeros(0, int)
+        self._row_pairs = sp[self._row_starts]
+        # pairs in reach: every self pair, the env pairs with a row or without a bound
+        act = np.ones(len(self._query_body), bool)
+        act[self._ns:] = False
+        act[self._env[2]] = True
+        act |= self._unbounded
+        self._act = np.flatnonzero(act)
+        self._W_act, self._margin_act = self._W[self._act], self._pair_margin[self._act]
+
+    def _place_obstacles(self, ks, poses):
+        """World boxes of obstacles ``ks`` at their base ``poses`` (raw (position, quaternion))."""
+        for k, pose in zip(ks, poses):
+            blk, boxes = self._ob_blocks[k], self._ob_local[k]
+            if boxes is None:
+                lo, hi = self.robot.other_body_aabb(self._ob_ids[k])
+                self._ob_c[blk], self._ob_R[blk], self._ob_e[blk] = 0.5 * (lo + hi), np.eye(3), 0.5 * (hi - lo)
+            else:
+                T = pose_from_quat(*pose) @ np.array([Tb for _, Tb in boxes])
+                self._ob_c[blk], self._ob_R[blk] = T[:, :3, 3], T[:, :3, :3]
+                self._ob_e[blk] = [he for he, _ in boxes]
+            loc = np.einsum("kji,kj->ki", self._ob_R[blk], self._o1 - self._ob_c[blk])
+            self._ob_o1[blk] = np.linalg.norm(np.maximum(np.abs(loc) - self._ob_e[blk], 0.0), axis=1)
+
+    def _bounds(self) -> np.ndarray:
+        """Analytic lower bounds (m) of every pair's distance at the current state, less
+        BOUND_GAP_M; +inf for pairs out of reach, -inf for pairs without a bound."""
+        if self._ob_poses is None:
+            self.sync_obstacles()
+        T = self.robot.link_poses(self._prim_links)[self._prim_owner] @ self._prim_local
+        c, R, E, rr = T[:, :3, 3], T[:, :3, :3], self._prim_e, self._prim_r
+        parts = []
+        if self._cc.shape[1]:
+            i, j = self._cc[0], self._cc[1]
+            hi, hj = R[i, :, 2] * E[i, 2:], R[j, :, 2] * E[j, 2:]
+            parts.append(segment_distances(c[i] - hi, c[i] + hi, c[j] - hj, c[j] + hj) - rr[i] - rr[j])
+        if self._gen.shape[1] or self._env.shape[1]:
+            ge, ns = self._gen_env, self._gen.shape[1]
+            i, j = ge[0], ge[1]
+            cB = np.concatenate([c[j[:ns]], self._ob_c[j[ns:]]])
+            RB = np.concatenate([R[j[:ns]], self._ob_R[j[ns:]]])
+            EB = np.concatenate([E[j[:ns]], self._ob_e[j[ns:]]])
+            rB = np.concatenate([rr[j[:ns]], np.zeros(len(j) - ns)])
+            parts.append(convex_gap_bounds((c[i], R[i], E[i], rr[i]), (cB, RB, EB, rB)))
+        lb = np.full(len(self._query_body), np.inf)
+        if parts:
+            rows = np.concatenate(parts)[self._row_order]
+            lb[self._row_pairs] = np.minimum.reduceat(rows, self._row_starts)
+        lb[self._unbounded] = -np.inf
+        return lb - BOUND_GAP_M
 
     def sync_obstacles(self) -> list[str]:
-        """Re-query the pairs of every obstacle whose base pose changed since the last sync.
+        """Forget the distances of every obstacle whose base pose changed since the last sync.
 
         Returns:
             names of the obstacles that moved.
@@ -277,23 +485,22 @@ class SafetyMonitor:
         moved = []
         if not self.env_pairs:
             return moved
-        qd = self.config.query_distance_m
-        q = None
-        links = self.config.env_collision_links
-        for k, (ob, bid) in enumerate(self.obstacles.items()):
-            pose = self.robot.other_body_pose(bid)
-            if pose == self._obstacle_pose.get(ob):
-                continue
-            moved.append(ob)
-            self._obstacle_pose[ob] = pose
-            q = self.robot.joint_positions() if q is None else q
-            res = self.robot.closest_to_body(bid, qd, other_name=ob)          # one query, every link
-            n0 = self._ns + k * len(links)                                   # env_pairs: obstacle-major
-            for j, ln in enumerate(links):
-                self._d[n0 + j] = res[ln].distance if ln in res else math.inf
-                self._Q[n0 + j] = q
-        if moved:
-            self._slack = -math.inf                                          # the scalar shortcut is stale
+        poses = self.robot.other_body_poses(self._ob_ids)
+        old = self._ob_poses
+        if poses == old:
+            return moved
+        ks = [k for k, pose in enumerate(poses) if old is None or pose != old[k]]
+        self._ob_poses = poses
+        self._place_obstacles(ks, [poses[k] for k in ks])
+        nl = len(self.config.env_collision_links)
+        names = list(self.obstacles)
+        for k in ks:
+            moved.append(names[k])
+            self._d[self._ns + k * nl:self._ns + (k + 1) * nl] = -math.inf
+            self._lbx[self._ns + k * nl:self._ns + (k + 1) * nl] = -math.inf
+        self._rows_from_culling()
+        self._slack = -math.inf                                          # the scalar shortcut is stale
+        self._version += 1
         return moved
 
     def check_configuration(self, q):
@@ -304,15 +511,24 @@ class SafetyMonitor:
         return self.check(0, 0.0, full=True)
 
     def invalidate(self) -> None:
-        """Forget every cached distance: the next check re-queries every pair."""
-        self._obstacle_pose: dict = {}
+        """Forget every cached distance: the next check re-queries what it needs."""
+        self._ob_poses = None                 # obstacle poses of the last sync (None: re-read them all)
         n = len(self._query_body)
         self._d = np.full(n, -math.inf)       # last queried distance of each pair (inf beyond the query distance)
         self._Q = np.zeros((n, 6))            # joint positions at that query
         self._slack = -math.inf               # min over pairs of (lower bound - margin) at q = self._q_slack
         self._q_slack = np.zeros(6)
+        self._lbx = np.full(n, -math.inf)     # lower bounds of the distances at q = self._q_lbx
+        self._q_lbx = np.zeros(6)
+        self._version = getattr(self, "_version", 0) + 1    # counts changes of self._d
+        self._report_version = -1
 
-    def _query(self, n, q):
+    #: Queries a check makes on the kinematic bounds alone before it recomputes the analytic ones
+    #: (a query costs ~10 us, the analytic bounds of every pair ~0.2 ms).
+    QUERY_BUDGET = 6
+
+    def _query(self, n, q) -> float:
+        self._version += 1
         body = self._query_body[n]
         qd = self.config.query_distance_m
         if body is None:
@@ -323,52 +539,110 @@ class SafetyMonitor:
             dist = res[ln].distance if ln in res else math.inf
         self._d[n] = dist
         self._Q[n] = q
+        return dist
 
-    def _refresh(self, q, full):
-        """Re-query every pair that could be inside its margin now; with ``full``, also as many as
-        needed to make each group's minimum exact (no unqueried pair can be closer)."""
+    def _refresh(self, q, exact):
+        """Query every pair that could be inside its margin now; with ``exact``, also, per group,
+        the pairs in the order of their bounds until no unqueried pair can be closer than the
+        group's minimum. Returns the mask over the pairs in reach (``self._act``) of those whose
+        distance is known at ``q``, or None when one scalar test shows that no pair can be inside
+        its margin (nothing queried).
+
+        The bounds are the kinematic ones from the last analytic bounds and from each pair's last
+        query; the analytic bounds are recomputed (:meth:`_bounds`) before more than
+        :attr:`QUERY_BUDGET` queries would be made on the kinematic ones alone."""
         qd = self.config.query_distance_m
-        dq = np.abs(q - self._q_slack)
-        if not full and self._slack - float(self._W_colmax @ dq) > 0.0:
-            return                                     # no pair can have entered its margin
-        d = self._d
-        bound = (self._W * np.abs(q - self._Q)).sum(axis=1)
-        lb = np.minimum(d, qd) - bound                 # lower bound of each pair's distance now
-        need = np.nonzero(lb <= self._pair_margin)[0]
-        for n in need:
-            self._query(n, q)
-        lb[need] = np.minimum(d[need], qd)
+        if not exact and self._slack - float(self._W_colmax @ np.abs(q - self._q_slack)) > 0.0:
+            return None
+        act, W, margin = self._act, self._W_act, self._margin_act
+        d = self._d[act]
+        moved = (W * np.abs(q - self._Q[act])).sum(axis=1)
+        known = (d > -math.inf) & (moved == 0.0)                         # no relative motion since its query
+        lb = np.maximum(self._lbx[act] - W @ np.abs(q - self._q_lbx), np.minimum(d, qd) - moved)
+        stale_close = (d < margin) & (d > -math.inf)                     # never report a stale value below a margin
+        fresh = False
+
+        def recompute():
+            nonlocal lb, fresh
+            full = self._bounds()
+            lb = np.where(known, lb, np.maximum(lb, full[act]))
+            full[act] = lb
+            self._lbx, self._q_lbx, fresh = full, q.copy(), True
+
+        def query(k):
+            d[k] = self._query(int(act[k]), q)
+            known[k] = True
+            lb[k] = min(float(d[k]), qd)
+
+        need = np.flatnonzero(~known & ((lb <= margin) | stale_close))
+        if len(need) > self.QUERY_BUDGET:
+            recompute()
+            need = np.flatnonzero(~known & ((lb <= margin) | stale_close))
+        for k in need:
+            query(k)
+        spent = len(need)
+        if exact:
+            for g0, g1 in ((0, self._ns), (self._ns, len(act))):
+                while g1 > g0:
+                    kg = known[g0:g1]
+                    best = min(float(np.min(d[g0:g1][kg])) if kg.any() else math.inf, qd)
+                    lbg = np.where(kg, math.inf, lb[g0:g1])
+                    order = np.argsort(lbg, kind="stable")
+                    redo = False
+                    for k, lbk in zip(order.tolist(), lbg[order].tolist()):
+                        if lbk >= best:
+                            break
+                        if spent >= self.QUERY_BUDGET and not fresh:
+                            recompute()
+                            redo = True
+                            break
+                        query(g0 + k)
+                        best = min(best, float(d[g0 + k]))
+                        spent += 1
+                    if not redo:
+                        break
         # lb_n(q') >= lb_n(q) - W_n |q' - q| >= lb_n(q) - W_colmax |q' - q|: one scalar test next time
-        self._slack = float(np.min(lb - self._pair_margin)) if len(lb) else math.inf
+        self._slack = float(np.min(lb - margin)) if len(lb) else math.inf
         self._q_slack = q.copy()
-        if not full:
-            return
-        fresh = bound == 0.0
-        fresh[need] = True
-        for g0, g1 in ((0, self._ns), (self._ns, len(d))):
-            fr, lbg = fresh[g0:g1], lb[g0:g1]       # views
-            while g1 > g0 and not fr.all():
-                best = float(np.min(d[g0:g1][fr])) if fr.any() else math.inf
-                k = int(np.argmin(np.where(fr, math.inf, lbg)))
-                if lbg[k] >= min(best, qd):
-                    break
-                self._query(g0 + k, q)
-                fr[k] = True
-                lbg[k] = min(d[g0 + k], qd)
+        return known
+
+    def _group_minima(self, known):
+        """((index, distance) of the self group, same of the env group): over the pairs known at
+        this state when ``known`` is given, else over the last queried distances (memoised)."""
+        if known is None:
+            if self._report_version == self._version:
+                return self._report
+        act, ns = self._act, self._ns
+        d = self._d[act]
+        d = np.where(known, d, math.inf) if known is not None else np.where(d > -math.inf, d, math.inf)
+        out = []
+        for g0, g1, present in ((0, ns, ns > 0), (ns, len(act), len(self._query_body) > ns)):
+            if g1 > g0:
+                k = int(np.argmin(d[g0:g1]))
+                out.append((int(act[g0 + k]), float(d[g0 + k])))
+            else:                                   # none in reach: every distance is inf
+                out.append((ns, math.inf) if present else None)
+        if known is None:
+            self._report, self._report_version = out, self._version
+        return out
 
     # ------------------------------------------------------------------ the check
-    def check(self, iteration: int = 0, time: float = 0.0, full: bool = True) -> tuple[Violation | None, dict]:
+    def check(self, iteration: int = 0, time: float = 0.0, full: bool = True,
+              sync: bool = True) -> tuple[Violation | None, dict]:
         """Check every limit at the robot's current state.
 
-        Every violation is detected in both modes (the distance bound never skips a pair that could
+        Every violation is detected in both modes (the distance bounds never skip a pair that could
         be inside its margin). ``full`` also makes the reported minimum distances exact (it queries
-        pairs until no unqueried pair can be closer); without it (the substep check) they may be
-        stale upper values.
+        pairs until no unqueried pair can be closer), and so does a check that finds a violation;
+        otherwise (a substep check) they are the last queried distances, which may be stale (none
+        of them is below its margin).
 
         Args:
             iteration: servo iteration, for the record.
             time: plant time (s), for the record.
             full: exact margins (the frame-end check) or violations only (substeps).
+            sync: with ``full``, first :meth:`sync_obstacles` (False: the caller did since the
+                obstacles last moved).
 
         Returns:
             (the first violation found or None, the margins dict of :func:`empty_margins`).
@@ -432,13 +706,15 @@ class SafetyMonitor:
 
         # collisions: self pairs, then (link, obstacle) pairs
         if self._query_body:
-            if full:
+            if full and sync:
                 self.sync_obstacles()
-            self._refresh(q, full)
-            d_all, ns = self._d, self._ns
-            if ns:
-                n = int(np.argmin(d_all[:ns]))
-                d = float(d_all[n])
+            known = self._refresh(q, full)
+            if not full and (found or known is not None and bool(np.any(
+                    (self._d[self._act] < self._margin_act) & (self._d[self._act] > -math.inf)))):
+                known, full = self._refresh(q, True), True            # a violation: exact margins
+            mins = self._group_minima(known if full else None)
+            if mins[0] is not None:
+                n, d = mins[0]
                 mg["self_distance_m"] = d
                 if math.isfinite(d):
                     mg["self_pair"] = list(self.self_pairs[n])
@@ -446,10 +722,9 @@ class SafetyMonitor:
                     a, b = self.self_pairs[n]
                     found.append(("self_collision", {"link_a": a, "link_b": b, "distance_m": d,
                                                      "margin_m": cfg.self_collision_margin_m}))
-            if len(d_all) > ns:
-                n = int(np.argmin(d_all[ns:]))
-                d = float(d_all[ns + n])
-                ln, ob = self.env_pairs[n]
+            if mins[1] is not None:
+                n, d = mins[1]
+                ln, ob = self.env_pairs[n - self._ns]
                 mg["env_distance_m"] = d
                 if math.isfinite(d):
                     mg["env_link"], mg["env_object"] = ln, ob

@@ -28,6 +28,7 @@ PyBullet details handled here:
 from __future__ import annotations
 
 import os
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,6 +127,7 @@ class A0509:
         for nm, li in self._link_index.items():
             d = p.getDynamicsInfo(self._body, li, physicsClientId=cid)
             self._T_com_link[nm] = invert(pose_from_quat(d[3], d[4]))
+        self._link_pose_plans: dict = {}
         self._flange_id = self._link_index[FLANGE_LINK]
         # calculateJacobian's localPosition of the link_6 origin (link-frame coordinates, see above)
         self._flange_local = [0.0, 0.0, 0.0]
@@ -268,6 +270,28 @@ class A0509:
             s = p.getLinkState(self._body, li, computeForwardKinematics=True, physicsClientId=self._cid)
             pos, orn = s[0], s[1]
         return pose_from_quat(pos, orn) @ self._T_com_link[name]
+
+    def link_poses(self, names) -> np.ndarray:
+        """(n, 4, 4) T_world_link of the named links at the current state, in one PyBullet call
+        (``link_pose`` per name, up to rounding)."""
+        key = tuple(names)
+        plan = self._link_pose_plans.get(key)
+        if plan is None:
+            idx = [self.link_index(nm) for nm in key]
+            plan = self._link_pose_plans[key] = (
+                [li for li in idx if li >= 0], [k for k, li in enumerate(idx) if li < 0],
+                np.stack([self._T_com_link[nm] for nm in key]))
+        moving, base_rows, T_com_link = plan
+        cid = self._cid
+        states = list(p.getLinkStates(self._body, moving, computeForwardKinematics=True, physicsClientId=cid)
+                      if moving else [])
+        for k in base_rows:
+            states.insert(k, p.getBasePositionAndOrientation(self._body, physicsClientId=cid))
+        T = np.zeros((len(key), 4, 4))
+        T[:, :3, :3] = np.reshape([p.getMatrixFromQuaternion(s[1]) for s in states], (-1, 3, 3))
+        T[:, :3, 3] = [s[0] for s in states]
+        T[:, 3, 3] = 1.0
+        return T @ T_com_link
 
     def base_pose(self) -> np.ndarray:
         """T_world_base."""
@@ -416,6 +440,55 @@ class A0509:
     def other_body_pose(self, body_id: int) -> tuple:
         """(position, quaternion xyzw) of another body's base in this robot's client (raw tuples)."""
         return p.getBasePositionAndOrientation(int(body_id), physicsClientId=self._cid)
+
+    def collision_geometry(self) -> dict[str, list[tuple[str, tuple, np.ndarray]]]:
+        """The URDF's collision elements per link: ``(kind, size, T_link_shape)`` with kind ``box``
+        (size: full extents), ``cylinder`` / ``capsule`` (radius, length; axis z of the shape
+        frame), ``sphere`` (radius,) or ``mesh`` (size ()), in the URDF link frame."""
+        rpy_pose = lambda o: np.block([[Rotation.from_euler("xyz", o[1]).as_matrix(), np.reshape(o[0], (3, 1))],
+                                       [np.zeros((1, 3)), np.ones((1, 1))]])
+        out: dict[str, list] = {nm: [] for nm in self._link_names}
+        for link in ET.parse(self._urdf_path).getroot().iter("link"):
+            for col in link.findall("collision"):
+                o = col.find("origin")
+                xyz = [0.0] * 3 if o is None else [float(v) for v in o.get("xyz", "0 0 0").split()]
+                rpy = [0.0] * 3 if o is None else [float(v) for v in o.get("rpy", "0 0 0").split()]
+                g = next(iter(col.find("geometry")))
+                if g.tag == "box":
+                    size = tuple(float(v) for v in g.get("size").split())
+                elif g.tag in ("cylinder", "capsule"):
+                    size = (float(g.get("radius")), float(g.get("length")))
+                elif g.tag == "sphere":
+                    size = (float(g.get("radius")),)
+                else:
+                    size = ()
+                out.setdefault(link.get("name"), []).append((g.tag, size, rpy_pose((xyz, rpy))))
+        return out
+
+    def other_body_poses(self, body_ids) -> list[tuple]:
+        """[(position, quaternion xyzw)] of other bodies' bases (raw tuples, as other_body_pose)."""
+        cid = self._cid
+        return [p.getBasePositionAndOrientation(b, physicsClientId=cid) for b in body_ids]
+
+    def other_body_boxes(self, body_id: int) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """The collision boxes of another single-link body: [(half extents, T_basecom_box)] in the
+        frame that ``other_body_pose`` gives; None if it has links or a shape that is not a box."""
+        cid = self._cid
+        if p.getNumJoints(int(body_id), physicsClientId=cid) > 0:
+            return None
+        out = []
+        for s in p.getCollisionShapeData(int(body_id), -1, physicsClientId=cid):
+            if s[2] != p.GEOM_BOX:
+                return None
+            out.append((0.5 * np.asarray(s[3], float), pose_from_quat(s[5], s[6])))
+        return out
+
+    def other_body_aabb(self, body_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame AABB (min, max) of another body, all its links included."""
+        cid = self._cid
+        boxes = [p.getAABB(int(body_id), li, physicsClientId=cid)
+                 for li in range(-1, p.getNumJoints(int(body_id), physicsClientId=cid))]
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
     def link_aabb(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """World-frame AABB (min, max) of a link's collision shapes at the current state."""

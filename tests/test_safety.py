@@ -6,10 +6,12 @@ import math
 import numpy as np
 import pybullet as p
 import pytest
+from scipy.spatial.transform import Rotation
 
 from twin.plants import ArmPlant
 from twin.records import Violation
-from twin.safety import DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor, derive_self_collision_exclusions
+from twin.safety import (BOUND_GAP_M, DEFAULT_SELF_COLLISION_EXCLUDED, SafetyConfig, SafetyMonitor,
+                         convex_gap_bounds, derive_self_collision_exclusions, segment_distances)
 
 
 
@@ -263,3 +265,148 @@ def test_safety_config_validation():
     with pytest.raises(ValueError):
         SafetyConfig(self_collision_margin_m=-0.1)
 
+
+
+# --- analytic distance bounds -----------------------------------------------------------------------
+
+CAPSULE_PAIRS = ({"link_2", "link_4"}, {"link_2", "link_5"}, {"link_3", "link_5"})   # capsules on both sides
+
+
+def random_configurations(robot, n, seed):
+    rng = np.random.default_rng(seed)
+    q0 = robot.named_configuration("ready")
+    return [q0 + rng.uniform(-1, 1, 6) * np.radians([90, 60, 80, 120, 100, 180]) for _ in range(n)]
+
+
+def pybullet_distance(robot, mon, n, qd, bodies):
+    if n < mon._ns:
+        return robot.closest_distance(*mon.self_pairs[n], qd).distance
+    ln, ob = mon.env_pairs[n - mon._ns]
+    res = robot.closest_to_body(bodies[ob], qd, link=ln)
+    return res[ln].distance if ln in res else math.inf
+
+
+def test_segment_distances_against_dense_sampling(rng):
+    """Random, parallel, crossing and point-like segments against the minimum over 2001 x 2001 samples."""
+    P1, Q1, P2, Q2 = (rng.uniform(-1, 1, (200, 3)) for _ in range(4))
+    Q2[:20] = P2[:20] + (Q1[:20] - P1[:20]) * rng.uniform(-2, 2, (20, 1))       # parallel
+    Q1[20:30] = P1[20:30]                                                       # a point
+    Q2[25:35] = P2[25:35]
+    d = segment_distances(P1, Q1, P2, Q2)
+    t = np.linspace(0, 1, 2001)
+    for k in range(0, 200, 7):
+        A = P1[k] + t[:, None] * (Q1[k] - P1[k])
+        B = P2[k] + t[:, None] * (Q2[k] - P2[k])
+        ref = np.sqrt(((A[:, None, :] - B[None, :, :]) ** 2).sum(-1)).min()
+        assert ref - 2e-3 <= d[k] <= ref + 1e-12, k
+
+
+def test_capsule_distances_match_pybullet(robot):
+    """Where both links are Doosan capsules, the numpy distance is PyBullet's to 1e-6 m (both solve
+    the same segment-segment problem in double precision: measured agreement ~1e-15 m)."""
+    mon = SafetyMonitor(robot, SafetyConfig(query_distance_m=2.0))
+    pairs = [n for n, pr in enumerate(mon.self_pairs) if set(pr) in CAPSULE_PAIRS]
+    assert len(pairs) == 3
+    worst = 0.0
+    for q in random_configurations(robot, 300, seed=1):
+        robot.set_joint_positions(q)
+        lb = mon._bounds() + BOUND_GAP_M
+        for n in pairs:
+            worst = max(worst, abs(lb[n] - robot.closest_distance(*mon.self_pairs[n], 2.0).distance))
+    assert worst < 1e-6
+
+
+def test_bounds_never_exceed_pybullet(robot, client):
+    """Every pair's analytic bound (without its gap) is at most PyBullet's distance, for the arm's own
+    pairs and for boxes in every orientation, over random configurations: the 1 mm gap is headroom."""
+    rng = np.random.default_rng(2)
+    bodies = {}
+    for k in range(6):
+        he = rng.uniform(0.02, 0.3, 3)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=he.tolist(), physicsClientId=client)
+        pos = rng.uniform([-0.9, -0.9, -0.1], [0.9, 0.9, 1.1])
+        quat = Rotation.random(random_state=k).as_quat()
+        bodies[f"box{k}"] = p.createMultiBody(0, col, basePosition=pos.tolist(), baseOrientation=quat.tolist(),
+                                              physicsClientId=client)
+    try:
+        qd = 1.0
+        mon = SafetyMonitor(robot, SafetyConfig(query_distance_m=qd), obstacles=bodies)
+        excess, compared = -math.inf, 0
+        for q in random_configurations(robot, 120, seed=3):
+            robot.set_joint_positions(q)
+            mon.invalidate()
+            lb = mon._bounds() + BOUND_GAP_M
+            for n in np.flatnonzero(lb < qd):
+                d = pybullet_distance(robot, mon, n, qd, bodies)
+                if math.isfinite(d):
+                    excess, compared = max(excess, lb[n] - d), compared + 1
+            far = np.flatnonzero(lb >= qd)                                # out of query range by the bound
+            for n in far[:: max(1, len(far) // 10)]:
+                assert math.isinf(pybullet_distance(robot, mon, n, qd, bodies))
+        assert compared > 2000 and excess < 1e-6
+    finally:
+        for b in bodies.values():
+            p.removeBody(b, physicsClientId=client)
+
+
+def test_convex_gap_bounds_exact_face_on_and_valid_at_corners():
+    """Box-box and capsule-box: exact when the closest features face each other, a lower bound (and
+    within 10 % of the distance) off the corners."""
+    I = np.eye(3)[None]
+    box = (np.zeros((1, 3)), I, np.array([[0.5, 0.4, 0.3]]), np.zeros(1))
+    cap = lambda c, ax, a, r: (np.array([c], float), np.eye(3)[None] if ax == "z" else
+                               Rotation.from_euler("y", 90, degrees=True).as_matrix()[None],
+                               np.array([[0.0, 0.0, a]]), np.array([r]))
+    assert convex_gap_bounds(cap([0.0, 0.0, 1.0], "x", 0.2, 0.1), box)[0] == pytest.approx(0.6, abs=1e-12)
+    other = (np.array([[2.0, 0.1, 0.0]]), I, np.array([[0.5, 0.1, 0.1]]), np.zeros(1))
+    assert convex_gap_bounds(other, box)[0] == pytest.approx(1.0, abs=1e-12)
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        c = rng.uniform(-2, 2, 3)
+        c += np.sign(c) * 0.6
+        R = Rotation.random(random_state=int(rng.integers(1e9))).as_matrix()
+        a, r = rng.uniform(0, 0.3), rng.uniform(0, 0.1)
+        lb = convex_gap_bounds((c[None], R[None], np.array([[0.0, 0.0, a]]), np.array([r])), box)[0]
+        s = np.linspace(-a, a, 401)[:, None] * R[:, 2] + c                 # the capsule's axis
+        d = np.linalg.norm(s - np.clip(s, -box[2][0], box[2][0]), axis=1).min() - r
+        assert d - 0.1 * abs(d) - 1e-9 <= lb <= d + 1e-9
+
+
+def test_random_walks_agree_with_brute_force(robot, box, client):
+    """Cached and bounded checks against a brute-force monitor along random joint walks, with an
+    obstacle moved between frames: the same first violation, exact margins at every full check and
+    at the violation."""
+    table = box((0.6, 0.0, 0.05), (0.35, 0.5, 0.05))
+    person = box((0.0, 0.9, 0.6), (0.1, 0.1, 0.4))
+    obstacles = {"table": table, "person": person}
+    cfg = SafetyConfig()
+    keys = ("self_distance_m", "self_pair", "env_distance_m", "env_link", "env_object")
+    rng = np.random.default_rng(5)
+    first_kinds = set()
+    fast = SafetyMonitor(robot, cfg, obstacles=obstacles)
+    brute = SafetyMonitor(robot, cfg, obstacles=obstacles)
+    for walk in range(10):
+        q = robot.named_configuration("ready") + rng.uniform(-0.3, 0.3, 6)
+        while brute.check_configuration(q)[0] is not None:
+            q = robot.named_configuration("ready") + rng.uniform(-0.3, 0.3, 6)
+        rate = rng.uniform(-1, 1, 6) * np.radians([40, 40, 60, 90, 90, 90])
+        fast.invalidate()
+        for k in range(600):
+            if k % 8 == 0:
+                p.resetBasePositionAndOrientation(person, [0.4 * math.sin(0.05 * k), 0.7, 0.6], [0, 0, 0, 1],
+                                                  physicsClientId=client)
+                fast.sync_obstacles()
+            q = q + rate / 240.0
+            robot.set_joint_positions(q)
+            full = k % 8 == 7
+            vf, mf = fast.check(k, 0.0, full=full, sync=False)
+            brute.invalidate()
+            vb, mb = brute.check(k, 0.0, full=True)
+            assert (vf is None) == (vb is None), (walk, k)
+            if full or vf is not None:
+                assert {x: mf[x] for x in keys} == {x: mb[x] for x in keys}, (walk, k)
+            if vf is not None:
+                assert (vf.kind, vf.detail) == (vb.kind, vb.detail)
+                first_kinds.add(vf.kind)
+                break
+    assert {"self_collision", "collision", "workspace"} <= first_kinds

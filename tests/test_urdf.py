@@ -12,6 +12,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
+from twin.geometry import pose_from_quat
 from twin.world.robot import A0509, robots_dir
 
 REPO = Path(__file__).resolve().parent.parent
@@ -284,6 +285,49 @@ def test_set_state_and_readouts(robot):
     prox = robot.closest_distance("link_2", "link_4", 0.3)
     assert prox.link_a == "link_2" and prox.other == "link_4" and prox.distance > 0
     assert math.isinf(robot.closest_distance("base_link", "camera_body", 1e-3).distance)
+
+
+def test_batched_readouts(robot, client):
+    """link_poses matches link_pose; collision_geometry is what PyBullet loaded (kinds, sizes, and the
+    shapes' poses through the links' inertial frames); other bodies' boxes and poses as given."""
+    robot.set_joint_positions([0.3, -0.5, 1.1, 0.4, -0.9, 2.0])
+    names = list(robot.link_names)
+    T = robot.link_poses(names)
+    for k, nm in enumerate(names):
+        np.testing.assert_allclose(T[k], robot.link_pose(nm), atol=1e-12)
+    geo = robot.collision_geometry()
+    kinds = {"box": p.GEOM_BOX, "capsule": p.GEOM_CAPSULE, "cylinder": p.GEOM_MESH, "sphere": p.GEOM_SPHERE}
+    for nm in names:
+        loaded = p.getCollisionShapeData(robot.body_id, robot.link_index(nm), physicsClientId=client)
+        assert len(loaded) == len(geo[nm]), nm
+        T_com_link = robot._T_com_link[nm]
+        for (kind, size, T_link_shape), s in zip(geo[nm], loaded):
+            assert s[2] == kinds[kind], nm                  # PyBullet loads URDF cylinders as hulls
+            if kind == "box":
+                np.testing.assert_allclose(s[3], size, atol=1e-12)
+            elif kind == "capsule":
+                np.testing.assert_allclose(s[3][:2], (size[1], size[0]), atol=1e-12)
+            if kind != "cylinder":                          # the hull's frame is its own
+                T_com_shape = T_com_link @ T_link_shape
+                np.testing.assert_allclose(s[5], T_com_shape[:3, 3], atol=1e-6)
+                R = Rotation.from_quat(s[6]).as_matrix()
+                assert np.allclose(R, T_com_shape[:3, :3], atol=1e-6) or kind == "capsule" and \
+                    np.allclose(R[:, 2], T_com_shape[:3, 2], atol=1e-6)
+    col = p.createCollisionShapeArray([p.GEOM_BOX] * 2, halfExtents=[[0.1, 0.2, 0.3], [0.05, 0.05, 0.05]],
+                                      collisionFramePositions=[[0, 0, 0], [0.5, 0, 0]], physicsClientId=client)
+    quat = Rotation.from_euler("z", 30, degrees=True).as_quat().tolist()
+    body = p.createMultiBody(0, col, basePosition=[1, 2, 3], baseOrientation=quat, physicsClientId=client)
+    try:
+        boxes = robot.other_body_boxes(body)
+        np.testing.assert_allclose([he for he, _ in boxes], [[0.1, 0.2, 0.3], [0.05, 0.05, 0.05]])
+        pos, orn = robot.other_body_poses([body])[0]
+        T_world = pose_from_quat(pos, orn) @ boxes[1][1]
+        np.testing.assert_allclose(T_world[:3, 3], [1 + 0.5 * math.cos(math.pi / 6), 2 + 0.5 * math.sin(math.pi / 6), 3],
+                                   atol=1e-9)
+        lo, hi = robot.other_body_aabb(body)
+        assert np.all(lo <= T_world[:3, 3] - 0.05 + 1e-9) and np.all(hi >= T_world[:3, 3] + 0.05 - 1e-9)
+    finally:
+        p.removeBody(body, physicsClientId=client)
 
 
 def test_urdf_path_resolution(client, tmp_path, monkeypatch):

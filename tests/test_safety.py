@@ -374,18 +374,18 @@ def test_convex_gap_bounds_exact_face_on_and_valid_at_corners():
 
 def test_random_walks_agree_with_brute_force(robot, box, client):
     """Cached and bounded checks against a brute-force monitor along random joint walks, with an
-    obstacle moved between frames: the same first violation, exact margins at every full check and
-    at the violation."""
+    obstacle moved between frames and every workspace bound on: the same first violation, equal
+    margins at every full check and at the violation."""
     table = box((0.6, 0.0, 0.05), (0.35, 0.5, 0.05))
     person = box((0.0, 0.9, 0.6), (0.1, 0.1, 0.4))
     obstacles = {"table": table, "person": person}
-    cfg = SafetyConfig()
-    keys = ("self_distance_m", "self_pair", "env_distance_m", "env_link", "env_object")
+    cfg = SafetyConfig(cell_box_min=(-0.2, -0.8, 0.0), cell_box_max=(0.95, 0.8, 0.75))
+    limits = dict(obstacles=obstacles, floor_z=-0.3, table_top_z=0.25, table_xy_box=((0.2, -0.9), (0.95, -0.3)))
     rng = np.random.default_rng(5)
     first_kinds = set()
-    fast = SafetyMonitor(robot, cfg, obstacles=obstacles)
-    brute = SafetyMonitor(robot, cfg, obstacles=obstacles)
-    for walk in range(10):
+    fast = SafetyMonitor(robot, cfg, **limits)
+    brute = SafetyMonitor(robot, cfg, **limits)
+    for walk in range(12):
         q = robot.named_configuration("ready") + rng.uniform(-0.3, 0.3, 6)
         while brute.check_configuration(q)[0] is not None:
             q = robot.named_configuration("ready") + rng.uniform(-0.3, 0.3, 6)
@@ -404,9 +404,11 @@ def test_random_walks_agree_with_brute_force(robot, box, client):
             vb, mb = brute.check(k, 0.0, full=True)
             assert (vf is None) == (vb is None), (walk, k)
             if full or vf is not None:
-                assert {x: mf[x] for x in keys} == {x: mb[x] for x in keys}, (walk, k)
+                assert mf == mb, (walk, k)
             if vf is not None:
-                assert (vf.kind, vf.detail) == (vb.kind, vb.detail)
-                first_kinds.add(vf.kind)
+                assert vf.to_dict() == vb.to_dict()
+                first_kinds.add((vf.kind, vf.detail.get("bound")))
                 break
-    assert {"self_collision", "collision", "workspace"} <= first_kinds
+    assert {("self_collision", None), ("collision", None)} <= first_kinds
+    bounds = {b for k, b in first_kinds if k == "workspace"}
+    assert "table_height" in bounds and any(b.startswith("cell_box") for b in bounds)

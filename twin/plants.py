@@ -263,17 +263,27 @@ class ArmPlant:
             self._violation = viol
         return self._result(None, {})
 
+    def _here(self, jacobian: bool = False):
+        """(q, T_world_flange, world Jacobian or None) at the current state: the monitor's from its
+        last check when the joints have not moved since (the same values, without asking again)."""
+        q = self.robot.joint_positions()
+        st = self.monitor.last_state
+        if st is not None and st[1] is not None and np.array_equal(st[0], q):
+            return q, st[1].copy(), st[2].copy() if jacobian else None
+        return q, self.robot.flange_pose(), self.robot.jacobian(q) if jacobian else None
+
     def _result(self, qdot, info) -> StepResult:
-        return StepResult(self.robot.flange_pose(), self.robot.joint_positions(), self._violation,
-                          dict(self._margins), None if qdot is None else np.array(qdot), info, self._time)
+        q, T, _ = self._here()
+        return StepResult(T, q, self._violation, dict(self._margins), None if qdot is None else np.array(qdot), info,
+                          self._time)
 
     def joint_velocities_for(self, v_rig) -> tuple[np.ndarray, dict]:
         """The DLS joint velocities (rad/s) for a rig twist at the current state (no motion)."""
-        T = self.robot.flange_pose()
+        _, T, J = self._here(jacobian=True)
         R = T[:3, :3]
         v_rig = np.asarray(v_rig, dtype=float)
         v_world = np.concatenate([R @ v_rig[:3], R @ v_rig[3:]])
-        return dls_joint_velocities(self.robot.jacobian(), v_world, self._vlim, self.dls_lambda0, self.dls_w0)
+        return dls_joint_velocities(J, v_world, self._vlim, self.dls_lambda0, self.dls_w0)
 
     def step(self, v_rig, dt: float | None = None, iteration: int = 0) -> StepResult:
         """Move the rig by the twist ``v_rig`` (flange frame) for one camera frame ``dt`` (s)."""

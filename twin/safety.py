@@ -32,7 +32,10 @@ bounds until the minimum distances it reports are exact. Obstacles may move betw
 (scripted occluders): :meth:`SafetyMonitor.sync_obstacles` (called by every full check unless told
 otherwise, and by ArmPlant at the start of every frame) forgets the distances of every obstacle
 whose base pose changed; within a frame they are static. Obstacles out of the arm's reach plus the
-query distance are never queried (their distance is ``inf``).
+query distance are never queried (their distance is ``inf``). The cell box and the heights have the
+same kind of shortcut: a rig point moves by at most ``sum_i |q_i - q_ref,i| * rho_i``, so a substep
+check skips the flange pose while that cannot have closed the smallest slack of the last exact
+evaluation.
 
 This module does not import pybullet: it talks to the robot through twin.world.robot.A0509's
 named methods.
@@ -295,6 +298,10 @@ class SafetyMonitor:
         self._joint_names = tuple(robot.joint_names)
         self._box_lo = None if cfg.cell_box_min is None else np.asarray(cfg.cell_box_min, float)
         self._box_hi = None if cfg.cell_box_max is None else np.asarray(cfg.cell_box_max, float)
+        self._box_lo_l = None if self._box_lo is None else self._box_lo.tolist()
+        self._box_hi_l = None if self._box_hi is None else self._box_hi.tolist()
+        #: (q, T_world_flange, world Jacobian) of the robot at the last check (not copies: read only).
+        self.last_state = None
         lens = robot.T_flange_lens
         self._rig_points_flange = np.array([[0.0, 0.0, 0.0], lens["c1"][:3, 3], lens["c2"][:3, 3]])
         self._rig_points_flange_l = self._rig_points_flange.tolist()
@@ -329,6 +336,9 @@ class SafetyMonitor:
             # every point of ln lies within reach[ln] of o[1] (on the J1 axis, fixed in the world)
             reach[ln] = float(seg[1:k].sum() + ext) if k >= 1 else ext + float(seg[0])
         self._depth = depth
+        # a rig point (flange origin, lens centres) lies within this of joint i's axis
+        p_max = float(np.max(np.linalg.norm(self._rig_points_flange, axis=1)))
+        self._rig_reach = np.array([seg[i:6].sum() + p_max for i in range(1, 7)])
         ns, ne = len(self.self_pairs), len(self.env_pairs)
         W = np.zeros((ns + ne, 6))
         for n, (a, b) in enumerate(self.self_pairs):
@@ -513,6 +523,7 @@ class SafetyMonitor:
     def invalidate(self) -> None:
         """Forget every cached distance: the next check re-queries what it needs."""
         self._ob_poses = None                 # obstacle poses of the last sync (None: re-read them all)
+        self._ws_ref = None                   # (q, slack to the cell box and heights) of the last exact evaluation
         n = len(self._query_body)
         self._d = np.full(n, -math.inf)       # last queried distance of each pair (inf beyond the query distance)
         self._Q = np.zeros((n, 6))            # joint positions at that query
@@ -583,24 +594,23 @@ class SafetyMonitor:
         spent = len(need)
         if exact:
             for g0, g1 in ((0, self._ns), (self._ns, len(act))):
-                while g1 > g0:
-                    kg = known[g0:g1]
-                    best = min(float(np.min(d[g0:g1][kg])) if kg.any() else math.inf, qd)
-                    lbg = np.where(kg, math.inf, lb[g0:g1])
-                    order = np.argsort(lbg, kind="stable")
-                    redo = False
-                    for k, lbk in zip(order.tolist(), lbg[order].tolist()):
-                        if lbk >= best:
-                            break
-                        if spent >= self.QUERY_BUDGET and not fresh:
-                            recompute()
-                            redo = True
-                            break
-                        query(g0 + k)
-                        best = min(best, float(d[g0 + k]))
-                        spent += 1
-                    if not redo:
+                if g1 == g0:
+                    continue
+                kg = known[g0:g1]
+                best = min(float(np.min(np.where(kg, d[g0:g1], math.inf))), qd)
+                lbg = np.where(kg, math.inf, lb[g0:g1])                 # bounds of the pairs not known yet
+                while True:
+                    k = int(np.argmin(lbg))
+                    if lbg[k] >= best:
                         break
+                    if spent >= self.QUERY_BUDGET and not fresh:
+                        recompute()
+                        lbg = np.where(known[g0:g1], math.inf, lb[g0:g1])
+                        continue
+                    query(g0 + k)
+                    lbg[k] = math.inf
+                    best = min(best, float(d[g0 + k]))
+                    spent += 1
         # lb_n(q') >= lb_n(q) - W_n |q' - q| >= lb_n(q) - W_colmax |q' - q|: one scalar test next time
         self._slack = float(np.min(lb - margin)) if len(lb) else math.inf
         self._q_slack = q.copy()
@@ -627,15 +637,57 @@ class SafetyMonitor:
         return out
 
     # ------------------------------------------------------------------ the check
+    def _workspace(self, q, T, mg, found, iteration, time) -> None:
+        """Cell box and rig-point heights at flange pose T: into ``mg`` and ``found``; keeps the
+        smallest slack to those bounds (self._ws_ref) for the substep shortcut."""
+        cfg = self.config
+        Tl = T.tolist()
+        x, y, z = Tl[0][3], Tl[1][3], Tl[2][3]
+        slack = math.inf
+        if self._box_lo is not None:
+            m_box, face = cell_box_margin((x, y, z), self._box_lo_l, self._box_hi_l)
+            mg["cell_box_margin_m"], mg["cell_box_bound"] = m_box, face
+            slack = m_box
+            if m_box < 0:
+                found.append(("workspace", Violation.cell_box((x, y, z), self._box_lo, self._box_hi, iteration,
+                                                              time).detail))
+        if self.floor_z is not None or self.table_top_z is not None:
+            pts = [(x, y, z)] + [
+                tuple(Tl[i][0] * a + Tl[i][1] * b + Tl[i][2] * c + Tl[i][3] for i in range(3))
+                for a, b, c in self._rig_points_flange_l[1:]]
+            z_min = min(pt[2] for pt in pts)
+            if self.floor_z is not None:
+                h = [pt[2] - self.floor_z for pt in pts]
+                k = min(range(len(h)), key=h.__getitem__)
+                mg["height_above_floor_m"] = h[k]
+                slack = min(slack, z_min - self.floor_z - cfg.min_height_floor_m)
+                if h[k] < cfg.min_height_floor_m:
+                    found.append(("workspace", {"bound": "floor_height", "point": RIG_POINTS[k], "value": h[k],
+                                                "limit": cfg.min_height_floor_m, "by": cfg.min_height_floor_m - h[k]}))
+            if self.table_top_z is not None:
+                box = self._table_xy_l
+                h = [pt[2] - self.table_top_z
+                     if box is None or (box[0] <= pt[0] <= box[2] and box[1] <= pt[1] <= box[3]) else math.inf
+                     for pt in pts]
+                k = min(range(len(h)), key=h.__getitem__)
+                mg["height_above_table_m"] = h[k]
+                slack = min(slack, z_min - self.table_top_z - cfg.min_height_table_m)   # on the table or not
+                if h[k] < cfg.min_height_table_m:
+                    found.append(("workspace", {"bound": "table_height", "point": RIG_POINTS[k], "value": h[k],
+                                                "limit": cfg.min_height_table_m, "by": cfg.min_height_table_m - h[k]}))
+        # a rig point moves by at most self._rig_reach @ |q - q_ref| (the module docstring's bound)
+        self._ws_ref = (q.copy(), slack)
+
     def check(self, iteration: int = 0, time: float = 0.0, full: bool = True,
               sync: bool = True) -> tuple[Violation | None, dict]:
         """Check every limit at the robot's current state.
 
-        Every violation is detected in both modes (the distance bounds never skip a pair that could
-        be inside its margin). ``full`` also makes the reported minimum distances exact (it queries
+        Every violation is detected in both modes (the bounds never skip a pair or a rig point that
+        could be inside its margin). ``full`` also makes every reported margin exact (it queries
         pairs until no unqueried pair can be closer), and so does a check that finds a violation;
-        otherwise (a substep check) they are the last queried distances, which may be stale (none
-        of them is below its margin).
+        otherwise (a substep check) the distances are the last queried ones, which may be stale
+        (none of them is below its margin), and the cell-box and height margins are left unknown
+        while the rig points provably stay clear of those bounds.
 
         Args:
             iteration: servo iteration, for the record.
@@ -649,7 +701,6 @@ class SafetyMonitor:
         """
         cfg, r = self.config, self.robot
         q = r.joint_positions()
-        T = r.flange_pose()
         mg = empty_margins()
         found: list[tuple[str, dict]] = []
 
@@ -668,41 +719,19 @@ class SafetyMonitor:
                 "bound": "upper" if upper else "lower", "limit_rad": lim, "limit_deg": math.degrees(lim),
                 "margin_deg": cfg.joint_margin_deg, "beyond_margin_rad": beyond}))
 
-        # workspace: singularity, cell box, heights
-        w = r.manipulability(q)
+        # workspace: singularity, then cell box and heights (skipped on a substep while the rig
+        # points cannot have reached a bound since the last exact evaluation)
+        J = r.jacobian(q)
+        w = float(abs(np.linalg.det(J)))          # robot.manipulability(q), from the Jacobian kept below
         mg["manipulability"] = w
         if w < cfg.manipulability_min:
             found.append(("workspace", {"bound": "manipulability", "value": w, "limit": cfg.manipulability_min,
                                         "by": cfg.manipulability_min - w}))
-        Tl = T.tolist()
-        x, y, z = Tl[0][3], Tl[1][3], Tl[2][3]
-        if self._box_lo is not None:
-            m_box, face = cell_box_margin((x, y, z), self._box_lo, self._box_hi)
-            mg["cell_box_margin_m"], mg["cell_box_bound"] = m_box, face
-            if m_box < 0:
-                found.append(("workspace", Violation.cell_box((x, y, z), self._box_lo, self._box_hi, iteration,
-                                                              time).detail))
-        if self.floor_z is not None or self.table_top_z is not None:
-            pts = [(x, y, z)] + [
-                tuple(Tl[i][0] * a + Tl[i][1] * b + Tl[i][2] * c + Tl[i][3] for i in range(3))
-                for a, b, c in self._rig_points_flange_l[1:]]
-            if self.floor_z is not None:
-                h = [pt[2] - self.floor_z for pt in pts]
-                k = min(range(len(h)), key=h.__getitem__)
-                mg["height_above_floor_m"] = h[k]
-                if h[k] < cfg.min_height_floor_m:
-                    found.append(("workspace", {"bound": "floor_height", "point": RIG_POINTS[k], "value": h[k],
-                                                "limit": cfg.min_height_floor_m, "by": cfg.min_height_floor_m - h[k]}))
-            if self.table_top_z is not None:
-                box = self._table_xy_l
-                h = [pt[2] - self.table_top_z
-                     if box is None or (box[0] <= pt[0] <= box[2] and box[1] <= pt[1] <= box[3]) else math.inf
-                     for pt in pts]
-                k = min(range(len(h)), key=h.__getitem__)
-                mg["height_above_table_m"] = h[k]
-                if h[k] < cfg.min_height_table_m:
-                    found.append(("workspace", {"bound": "table_height", "point": RIG_POINTS[k], "value": h[k],
-                                                "limit": cfg.min_height_table_m, "by": cfg.min_height_table_m - h[k]}))
+        T = None
+        ref = self._ws_ref
+        if full or ref is None or ref[1] - float(self._rig_reach @ np.abs(q - ref[0])) <= 0.0:
+            T = r.flange_pose()
+            self._workspace(q, T, mg, found, iteration, time)
 
         # collisions: self pairs, then (link, obstacle) pairs
         if self._query_body:
@@ -732,6 +761,10 @@ class SafetyMonitor:
                     found.append(("collision", {"link": ln, "object": ob, "distance_m": d,
                                                 "margin_m": cfg.env_collision_margin_m}))
 
+        if found and T is None:                                        # a violation: exact margins
+            T = r.flange_pose()
+            self._workspace(q, T, mg, found, iteration, time)
+        self.last_state = (q, T, J)
         if not found:
             return None, mg
         kind, detail = found[0]

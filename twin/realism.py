@@ -317,6 +317,7 @@ class SensorModel:
         n = sum(int(m.sum()) for m in circles)
         self._meter_w = tuple((m.astype(np.float32) / max(n, 1)).ravel() for m in circles)
         self._seeds = np.random.SeedSequence(config.seed).spawn(2)
+        self._buffers: dict = {}
         self.reset()
 
     # --- state ----------------------------------------------------------------------------------
@@ -362,26 +363,45 @@ class SensorModel:
         return [dataclasses.replace(o, image=y) if dataclasses.is_dataclass(o) and hasattr(o, "image") else y
                 for o, y in zip(originals, outs)]
 
+    def _scratch(self, name: str, i: int) -> np.ndarray:
+        """A float32 work buffer of lens i's image shape (made once, reused by every frame)."""
+        key = (name, i)
+        buf = self._buffers.get(key)
+        if buf is None:
+            buf = self._buffers[key] = np.empty(self.shapes[i], np.float32)
+        return buf
+
     def _linear(self, arrays) -> list[np.ndarray]:
-        """B_i = G * (V_i * e_i * R_i): the linear optics at AE gain 1 (new float32 arrays)."""
+        """B_i = G * (V_i * e_i * R_i): the linear optics at AE gain 1 (work buffers, valid until
+        the next call)."""
         cfg = self.config
         out = []
         for i, a in enumerate(arrays):
             f = np.float32(cfg.lens_factor(i))
-            b = a * self.vignetting[i] if self.vignetting is not None else a.copy()
+            b = self._scratch("lin", i)
+            if self.vignetting is not None:
+                np.multiply(a, self.vignetting[i], out=b)
+            else:
+                np.copyto(b, a)
             if f != 1.0:
                 b *= f
             if self.psf_kernel is not None:
                 k = self.psf_kernel
-                b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)
+                b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, dst=self._scratch("psf", i), borderType=cv2.BORDER_REFLECT)
             out.append(b)
         return out
+
+    def _meter_one(self, y, i) -> float:
+        """<clip(y, 0, 255), w_i> for lens i's exposed image y (no upper clip without 8 bits)."""
+        c = self._scratch("clip", i).reshape(-1)
+        np.clip(y.reshape(-1), 0.0, self._full_scale, out=c)
+        return float(np.dot(c, self._meter_w[i]))
 
     def _meter(self, B, g: float) -> float:
         """Mean of clip(g B, 0, 255) over both image circles (DN); no upper clip without 8 bits."""
         m = 0.0
-        for b, w in zip(B, self._meter_w):
-            m += float(np.dot(np.clip(b.ravel() * np.float32(g), 0.0, self._full_scale), w))
+        for i, b in enumerate(B):
+            m += self._meter_one(np.multiply(b, np.float32(g), out=self._scratch("exp", i)), i)
         return m
 
     def _settle(self, B) -> float:
@@ -419,22 +439,28 @@ class SensorModel:
         _, arrays = self._inputs(images)
         return self._settle(self._linear(arrays))
 
-    def _finish(self, B, g: float, rng) -> list[np.ndarray]:
+    def _finish(self, B, g: float, rng, meter: bool = False) -> list[np.ndarray]:
+        """Exposure g, noise and 8 bits on the linear images B: new float32 arrays. With
+        ``meter``, also meters the exposed images (self._metered) on the way."""
         cfg = self.config
-        outs = []
-        for b in B:
-            y = b * np.float32(g) if g != 1.0 else b
+        outs, m = [], 0.0
+        for i, b in enumerate(B):
+            y = np.multiply(b, np.float32(g)) if g != 1.0 else b.copy()
+            if meter:
+                m += self._meter_one(y, i)
             if cfg.has_noise:
-                var = np.maximum(y, 0.0)
+                var = cv2.max(y, 0.0, dst=self._scratch("var", i))     # np.maximum(y, 0), exactly
                 var *= np.float32(cfg.shot_noise_dn_per_e)
                 var += np.float32(cfg.read_noise_dn ** 2)
-                np.sqrt(var, out=var)
-                var *= rng.standard_normal(y.shape, dtype=np.float32)
-                y = y + var
+                cv2.sqrt(var, dst=var)                                   # IEEE sqrt, as np.sqrt
+                var *= rng.standard_normal(dtype=np.float32, out=self._scratch("noise", i))
+                y += var
             if cfg.quantize_8bit:
                 np.rint(y, out=y)
                 np.clip(y, 0.0, FULL_SCALE_DN, out=y)
             outs.append(y)
+        if meter:
+            self._metered = m
         return outs
 
     def apply(self, images, time_s: float | None = None) -> list:
@@ -474,8 +500,7 @@ class SensorModel:
                 g = self._gain * math.exp(a * math.log(cfg.ae_target_dn / m))
                 g = min(max(g, cfg.ae_min_gain), cfg.ae_max_gain)
             self._gain = g
-            self._metered = self._meter(B, g)
-        outs = self._finish(B, g, self._rng)
+        outs = self._finish(B, g, self._rng, meter=cfg.auto_exposure)
         self._t_last, self.frame = t, self.frame + 1
         return self._outputs(originals, outs)
 

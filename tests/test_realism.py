@@ -13,7 +13,7 @@ import pytest
 from twin.records import LensImage
 from twin.calib import load_rig
 from twin.camera import UnifiedCamera
-from twin.realism import PRESETS, SensorConfig, SensorModel, defocus_kernel, preset, vignetting_law
+from twin.realism import PRESETS, SensorConfig, SensorModel, defocus_kernel, preset, standard_normal_f32, vignetting_law
 
 W = 160
 IDEAL = PRESETS["ideal"]
@@ -103,6 +103,30 @@ def test_noise_variance_is_poisson_gaussian(cams, level):
     mq = SensorModel(SensorConfig(shot_noise_dn_per_e=k, read_noise_dn=r, quantize_8bit=True, seed=4), cams)
     yq = np.concatenate([o.ravel() for o in mq.apply(flat(level, cams))]).astype(float)
     assert yq.var() == pytest.approx(k * level + r * r + 1 / 12, rel=0.03) and abs(yq.mean() - level) < 0.1
+
+
+def test_standard_normal_deviates():
+    """The Box-Muller deviates: N(0, 1) moments, tail masses and a KS test on 2e6 samples,
+    uncorrelated halves (cosines vs sines) and frames, seeded, any size."""
+    from scipy import stats
+
+    g = np.random.Generator(np.random.PCG64(11))
+    out = np.empty((200, 200), np.float32)
+    frames = np.stack([standard_normal_f32(g, out).astype(float).ravel() for _ in range(50)])
+    z = frames.ravel()
+    assert abs(z.mean()) < 5 * (1 / math.sqrt(z.size)) and abs(z.var() - 1) < 5 * math.sqrt(2 / z.size)
+    assert abs(stats.skew(z)) < 0.01 and abs(stats.kurtosis(z)) < 0.02
+    for t in (1.0, 2.0, 3.0, 4.0):
+        p = 2 * stats.norm.sf(t)
+        assert abs(np.mean(np.abs(z) > t) - p) < 5 * math.sqrt(p / z.size), t
+    assert stats.kstest(z[::10], "norm").pvalue > 1e-3
+    assert abs(np.corrcoef(frames[:, :20000].ravel(), frames[:, 20000:].ravel())[0, 1]) < 0.005
+    assert abs(np.corrcoef(frames[:-1].ravel() ** 2, frames[1:].ravel() ** 2)[0, 1]) < 0.005
+    assert np.abs(z).max() < 5.8
+    for shape in [(161, 160), (7,), (1,)]:
+        a = standard_normal_f32(np.random.Generator(np.random.PCG64(3)), np.full(shape, np.nan, np.float32))
+        b = standard_normal_f32(np.random.Generator(np.random.PCG64(3)), np.empty(shape, np.float32))
+        assert np.isfinite(a).all() and np.array_equal(a, b)
 
 
 def test_quantisation_gives_integers_in_0_255(cams):

@@ -169,37 +169,58 @@ def bench_render_section(n: int = 30, renderers=("tiny",)) -> dict:
     return top
 
 
-def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
+def bench_control_frame(n: int = 200, seed: int = 0, scene: str | None = None) -> dict:
     """Median cost of one camera frame's control on the arm plant at the ready pose (ms).
 
     One frame = flange Jacobian, DLS solve, velocity scaling, 8 substeps (physics: velocity motors
     + stepSimulation at 240 Hz; kinematic: joint resets) each followed by the limit checks
-    (the last one full), in a DIRECT client with a table box as the only obstacle and a cell box.
-    The commanded twist alternates sign every frame so the arm stays near ready.
+    (the last one full). Without ``scene``: a DIRECT client with a table box as the only obstacle
+    and a cell box; with one (e.g. ``lab``): the arm on the scene's mount with every obstacle,
+    the cell box and heights of a run there. The commanded twist alternates sign every frame so
+    the arm stays near ready.
 
     Returns:
         {"physics_ms", "kinematic_ms", and component medians: "jacobian_ms", "dls_ms",
         "physics_step_ms", "check_full_ms", "check_substep_ms" (the checks after a 0.01-deg joint
-        move, reset included); "n", "substeps"}.
+        move, reset included), "sync_obstacles_ms" (once per frame), "analytic_bounds_ms" (every
+        pair's distance bound, recomputed only when the kinematic bounds are not enough),
+        "obstacles", "pairs", "queries_per_frame" (getClosestPoints calls, physics); "n",
+        "substeps"}.
     """
     from twin.plants import ArmPlant, dls_joint_velocities
     from twin.safety import SafetyConfig, SafetyMonitor
     from twin.world.assembly import open_world
     from twin.world.client import add_box_obstacle
 
-    with open_world(None, robot=True) as world:
+    with open_world(scene, robot=True) as world:
         robot = world.robot
-        table = add_box_obstacle(world.client_id, [0.6, 0.8, 0.02], [0.5, 0.0, -0.02])
+        if scene is None:
+            obstacles = {"table": add_box_obstacle(world.client_id, [0.6, 0.8, 0.02], [0.5, 0.0, -0.02])}
+            cfg = SafetyConfig(cell_box_min=(-0.5, -1.0, 0.0), cell_box_max=(1.2, 1.0, 1.5))
+            limits = dict(floor_z=-1.0, table_top_z=0.0)
+        else:
+            sc = world.scene
+            obstacles = dict(sc.obstacles)
+            cfg = SafetyConfig(cell_box_min=tuple(map(float, sc.cell_box[0])), cell_box_max=tuple(map(float, sc.cell_box[1])))
+            limits = dict(floor_z=sc.floor_z, table_top_z=sc.table_top_z, table_xy_box=sc.table_xy_box)
         q_ready = robot.named_configuration("ready")
-        cfg = SafetyConfig(cell_box_min=(-0.5, -1.0, 0.0), cell_box_max=(1.2, 1.0, 1.5))
         rng = np.random.default_rng(seed)
         v0 = rng.uniform(-1, 1, 6) * np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2])
-        out = {"n": int(n)}
+        out = {"n": int(n), "scene": scene, "obstacles": len(obstacles)}
         for mode in ("physics", "kinematic"):
             robot.set_joint_positions(q_ready)
-            mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
+            mon = SafetyMonitor(robot, cfg, obstacles=obstacles, **limits)
             plant = ArmPlant(robot, mon, mode=mode)
             out["substeps"] = plant.substeps
+            out["pairs"] = len(mon.self_pairs) + len(mon.env_pairs)
+            queries = [0]
+            query = mon._query
+
+            def counted(k, q):
+                queries[0] += 1
+                return query(k, q)
+
+            mon._query = counted
             ts = []
             for i in range(int(n)):
                 v = v0 if i % 2 == 0 else -v0
@@ -209,8 +230,10 @@ def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
                 if res.violation is not None:
                     raise RuntimeError(f"benchmark run hit a limit: {res.violation.message()}")
             out[f"{mode}_ms"] = 1e3 * float(np.median(ts))
+            if mode == "physics":
+                out["queries_per_frame"] = queries[0] / int(n)
         robot.set_joint_positions(q_ready)
-        mon = SafetyMonitor(robot, cfg, obstacles={"table": table}, floor_z=-1.0, table_top_z=0.0)
+        mon = SafetyMonitor(robot, cfg, obstacles=obstacles, **limits)
 
         def med(f, k=max(20, int(n) // 2)):
             return median_ms(f, k, warmup=False)
@@ -228,14 +251,50 @@ def bench_control_frame(n: int = 200, seed: int = 0) -> dict:
 
         out["check_full_ms"] = med(lambda: moved_check(True))       # incl. a joint reset (~0.01 ms)
         out["check_substep_ms"] = med(lambda: moved_check(False))
+        out["sync_obstacles_ms"] = med(mon.sync_obstacles)
+        out["analytic_bounds_ms"] = med(mon._bounds)
         robot.configure_physics()
         out["physics_step_ms"] = med(lambda: robot.step_physics(1))
         return out
 
 
+def bench_sensor(widths=(200,), n: int = 200) -> dict:
+    """The sensor model's ms per DH pair: ``realistic`` preset (AE, vignetting, defocus, shot and
+    read noise, 8 bits) on textured synthetic images whose brightness steps every 10 frames (the
+    AE keeps adapting), median and minimum of ``n`` pairs; and its desired acquisition (AE settled
+    by Newton, own noise stream)."""
+    import cv2
+
+    from twin.calib import load_rig
+    from twin.realism import SensorModel, preset
+
+    rng = np.random.default_rng(0)
+    out = {}
+    for W in widths:
+        rig = load_rig(width=W)
+        imgs = [1.3 * cv2.GaussianBlur(rng.uniform(0, 255, (c.height, c.width)).astype(np.float32), (0, 0), 3)
+                for c in rig.cameras]
+        brighter = [1.5 * im for im in imgs]
+        model = SensorModel(preset("realistic"), rig.cameras)
+        model.apply(imgs)
+        ts = []
+        for k in range(int(n)):
+            scene = imgs if (k // 10) % 2 == 0 else brighter
+            t0 = time.perf_counter()
+            model.apply(scene)
+            ts.append(time.perf_counter() - t0)
+        out[str(W)] = {"realistic_ms": round(1e3 * float(np.median(ts)), 4),
+                       "realistic_min_ms": round(1e3 * float(np.min(ts)), 4),
+                       "desired_ms": round(median_ms(lambda: model.desired(imgs), max(5, int(n) // 4)), 4)}
+    return out
+
+
 def bench_arm_frame(n: int = 200) -> dict:
-    """One camera frame of arm control: Jacobian, DLS solve, substeps, limit checks."""
-    return bench_control_frame(n=n)
+    """One camera frame of arm control: Jacobian, DLS solve, substeps, limit checks; beside a
+    table box alone (top level) and in the ``lab`` scene with its obstacles (``lab``)."""
+    out = bench_control_frame(n=n)
+    out["lab"] = bench_control_frame(n=n, scene="lab")
+    return out
 
 
 def bench_replay(n: int = 300, width: int = 200, workers=(0, 2), renderers=("tiny",)) -> dict:
@@ -263,8 +322,8 @@ def bench_replay(n: int = 300, width: int = 200, workers=(0, 2), renderers=("tin
     return out
 
 
-SECTIONS = {"control": bench_control_law, "render": bench_render_section, "arm": bench_arm_frame,
-            "replay": bench_replay}
+SECTIONS = {"control": bench_control_law, "sensor": bench_sensor, "render": bench_render_section,
+            "arm": bench_arm_frame, "replay": bench_replay}
 
 
 def run_bench(sections, out_path: Path, quick: bool = False, renderers=None) -> dict:

@@ -535,8 +535,9 @@ class SafetyMonitor:
         self._report_version = -1
 
     #: Queries a check makes on the kinematic bounds alone before it recomputes the analytic ones
-    #: (a query costs ~10 us, the analytic bounds of every pair ~0.2 ms).
-    QUERY_BUDGET = 6
+    #: (a query costs ~10 us, the analytic bounds of every pair ~0.35 ms; 12 gave the least time
+    #: over the 18 recorded real-experiment runs, with 3 to 30 within 1.8x).
+    QUERY_BUDGET = 12
 
     def _query(self, n, q) -> float:
         self._version += 1

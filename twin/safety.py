@@ -535,8 +535,8 @@ class SafetyMonitor:
         self._report_version = -1
 
     #: Queries a check makes on the kinematic bounds alone before it recomputes the analytic ones
-    #: (a query costs ~10 us, the analytic bounds of every pair ~0.35 ms; 12 gave the least time
-    #: over the 18 recorded real-experiment runs, with 3 to 30 within 1.8x).
+    #: (a query costs ~10 us, the analytic bounds of every pair ~0.35 ms; over the recorded real
+    #: experiments 12 costs ~20 % less than 6, and larger budgets no less).
     QUERY_BUDGET = 12
 
     def _query(self, n, q) -> float:

@@ -412,3 +412,28 @@ def test_random_walks_agree_with_brute_force(robot, box, client):
     assert {("self_collision", None), ("collision", None)} <= first_kinds
     bounds = {b for k, b in first_kinds if k == "workspace"}
     assert "table_height" in bounds and any(b.startswith("cell_box") for b in bounds)
+
+
+def test_obstacles_without_boxes(robot, client):
+    """A sphere obstacle (bounded through its AABB) and a body without a collision shape: the same
+    margins as a brute-force monitor while the rig moves towards the sphere."""
+    sphere = p.createMultiBody(0, p.createCollisionShape(p.GEOM_SPHERE, radius=0.05, physicsClientId=client),
+                               basePosition=[0.55, 0.25, 0.45], physicsClientId=client)
+    ghost = p.createMultiBody(0, -1, basePosition=[0.55, 0.0, 0.45], physicsClientId=client)
+    try:
+        obstacles = {"sphere": sphere, "ghost": ghost}
+        robot.set_joint_positions(robot.named_configuration("ready"))
+        plant = ArmPlant(robot, SafetyMonitor(robot, SafetyConfig(), obstacles=obstacles), mode="kinematic")
+        brute = SafetyMonitor(robot, SafetyConfig(), obstacles=obstacles)
+        seen = set()
+        for i in range(60):
+            res = plant.step(np.array([0.0, 0.1, 0.0, 0.0, 0.0, 0.0]), 1.0 / 30.0, i)
+            _, mb = brute.check_configuration(res.q)
+            assert res.margins == mb, i
+            seen.add(res.margins["env_object"])
+            if res.violation is not None:
+                break
+        assert "sphere" in seen and "ghost" not in seen
+    finally:
+        for b in (sphere, ghost):
+            p.removeBody(b, physicsClientId=client)

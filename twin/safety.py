@@ -449,6 +449,8 @@ class SafetyMonitor:
         """World boxes of obstacles ``ks`` at their base ``poses`` (raw (position, quaternion))."""
         for k, pose in zip(ks, poses):
             blk, boxes = self._ob_blocks[k], self._ob_local[k]
+            if not len(blk):                                    # no collision shape: never within reach
+                continue
             if boxes is None:
                 lo, hi = self.robot.other_body_aabb(self._ob_ids[k])
                 self._ob_c[blk], self._ob_R[blk], self._ob_e[blk] = 0.5 * (lo + hi), np.eye(3), 0.5 * (hi - lo)

@@ -437,3 +437,16 @@ def test_obstacles_without_boxes(robot, client):
     finally:
         for b in (sphere, ghost):
             p.removeBody(b, physicsClientId=client)
+
+
+def test_substep_check_right_after_invalidate(robot, box):
+    """A substep check as the first check after invalidate() still sees an obstacle in contact."""
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    lens = robot.lens_poses()["c1"][:3, 3]
+    wall = box((lens[0], lens[1] + 0.051, lens[2]), (0.05, 0.05, 0.05))
+    mon = SafetyMonitor(robot, SafetyConfig(), obstacles={"wall": wall})
+    mon.invalidate()
+    viol, mg = mon.check(0, 0.0, full=False)
+    assert viol is not None and viol.kind == "collision" and viol.detail["object"] == "wall"
+    _, mb = SafetyMonitor(robot, SafetyConfig(), obstacles={"wall": wall}).check_configuration(robot.joint_positions())
+    assert mg == mb

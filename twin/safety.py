@@ -423,7 +423,6 @@ class SafetyMonitor:
         self._env_reach = env[3]
         pair_links = self.self_pairs + [(ln, None) for ln, _ in self.env_pairs]
         self._unbounded = np.array([a in unbounded or b in unbounded for a, b in pair_links], bool)
-        self._no_rows = np.zeros(len(pair_links), bool)
         self._rows_from_culling()
 
     def _rows_from_culling(self):
@@ -568,6 +567,8 @@ class SafetyMonitor:
         qd = self.config.query_distance_m
         if not exact and self._slack - float(self._W_colmax @ np.abs(q - self._q_slack)) > 0.0:
             return None
+        if self._ob_poses is None:
+            self.sync_obstacles()                    # first use after invalidate(): place the obstacles
         act, W, margin = self._act, self._W_act, self._margin_act
         d = self._d[act]
         moved = (W * np.abs(q - self._Q[act])).sum(axis=1)

@@ -25,7 +25,7 @@ Poissonian-Gaussian noise modeling", IEEE TIP 2008), exact in mean and variance 
 the hundreds-to-thousands of electrons per pixel of an indoor image; an exact Poisson draw costs
 ~10x more per frame. The N(0, 1) deviates n come from the Box-Muller transform of float32
 uniforms (:func:`standard_normal_f32`), ~3x faster than numpy's float32 ziggurat here; float32
-uniforms cut the tails at 5.8 sigma (probability 7e-9 per pixel).
+uniforms cut the tails at 5.8 sigma (probability 8e-9 per pixel).
 
 Vignetting: the relative illumination of a fisheye falls smoothly with the field angle theta of
 the pixel's ray (theta from the camera model, ``UnifiedCamera.unproject``); the cos^4 law of a
@@ -421,17 +421,11 @@ class SensorModel:
         return out
 
     def _meter_one(self, y, i) -> float:
-        """<clip(y, 0, 255), w_i> for lens i's exposed image y (no upper clip without 8 bits)."""
+        """Lens i's share of the AE metering: <clip(y, 0, 255), w_i> for its exposed image y (no
+        upper clip without 8 bits); the two shares sum to the mean over both image circles (DN)."""
         c = self._scratch("clip", i).reshape(-1)
         np.clip(y.reshape(-1), 0.0, self._full_scale, out=c)
         return float(np.dot(c, self._meter_w[i]))
-
-    def _meter(self, B, g: float) -> float:
-        """Mean of clip(g B, 0, 255) over both image circles (DN); no upper clip without 8 bits."""
-        m = 0.0
-        for i, b in enumerate(B):
-            m += self._meter_one(np.multiply(b, np.float32(g), out=self._scratch("exp", i)), i)
-        return m
 
     def _settle(self, B) -> float:
         """Steady-state AE gain for the linear images B: the g with m(g) = ae_target_dn, clamped

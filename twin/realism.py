@@ -23,7 +23,9 @@ Noise: Poisson-Gaussian on the 8-bit scale. A pixel at mean E DN holds E / k pho
 Poisson part is drawn with its heteroscedastic Gaussian approximation (Foi et al., "Practical
 Poissonian-Gaussian noise modeling", IEEE TIP 2008), exact in mean and variance and accurate at
 the hundreds-to-thousands of electrons per pixel of an indoor image; an exact Poisson draw costs
-~10x more per frame.
+~10x more per frame. The N(0, 1) deviates n come from the Box-Muller transform of float32
+uniforms (:func:`standard_normal_f32`), ~3x faster than numpy's float32 ziggurat here; float32
+uniforms cut the tails at 5.8 sigma (probability 8e-9 per pixel).
 
 Vignetting: the relative illumination of a fisheye falls smoothly with the field angle theta of
 the pixel's ray (theta from the camera model, ``UnifiedCamera.unproject``); the cos^4 law of a
@@ -253,6 +255,33 @@ def vignetting_map(camera: UnifiedCamera, strength: float) -> np.ndarray:
     return V.reshape(u.shape).astype(np.float32)
 
 
+def standard_normal_f32(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
+    """Fill the float32 array ``out`` with independent N(0, 1) deviates from ``rng``.
+
+    Box-Muller on ``out.size`` float32 uniforms u (one ``rng.random`` call, so the stream advances
+    by the same amount for the same size): the first half gives the radii sqrt(-2 ln(1 - u)), the
+    second the angles 2 pi u, and the deviates are r cos(theta) (first half of ``out``) and
+    r sin(theta) (second half; an odd size drops the last sine). OpenCV's float32 log and
+    polar-to-Cartesian are accurate to ~3e-7 relative; the deviates' tails stop at
+    sqrt(48 ln 2) = 5.77 (float32 uniforms in steps of 2^-24).
+    """
+    flat = out.reshape(-1)
+    n = flat.size
+    h = (n + 1) // 2
+    u = rng.random(2 * h, dtype=np.float32)
+    r = np.subtract(np.float32(1.0), u[:h], out=u[:h])                 # (0, 1]
+    cv2.log(r, dst=r)
+    r *= np.float32(-2.0)
+    cv2.sqrt(r, dst=r)
+    theta = np.multiply(u[h:], np.float32(2.0 * math.pi), out=u[h:])
+    if n % 2 == 0:
+        cv2.polarToCart(r, theta, x=flat[:h], y=flat[h:])
+    else:
+        x, y = cv2.polarToCart(r, theta)
+        flat[:h], flat[h:] = x.ravel(), y.ravel()[:n - h]
+    return out
+
+
 def defocus_kernel(sigma_px: float) -> np.ndarray:
     """1D float32 kernel of the Gaussian defocus PSF of standard deviation ``sigma_px`` (px).
 
@@ -317,6 +346,7 @@ class SensorModel:
         n = sum(int(m.sum()) for m in circles)
         self._meter_w = tuple((m.astype(np.float32) / max(n, 1)).ravel() for m in circles)
         self._seeds = np.random.SeedSequence(config.seed).spawn(2)
+        self._buffers: dict = {}
         self.reset()
 
     # --- state ----------------------------------------------------------------------------------
@@ -362,27 +392,40 @@ class SensorModel:
         return [dataclasses.replace(o, image=y) if dataclasses.is_dataclass(o) and hasattr(o, "image") else y
                 for o, y in zip(originals, outs)]
 
+    def _scratch(self, name: str, i: int) -> np.ndarray:
+        """A float32 work buffer of lens i's image shape (made once, reused by every frame)."""
+        key = (name, i)
+        buf = self._buffers.get(key)
+        if buf is None:
+            buf = self._buffers[key] = np.empty(self.shapes[i], np.float32)
+        return buf
+
     def _linear(self, arrays) -> list[np.ndarray]:
-        """B_i = G * (V_i * e_i * R_i): the linear optics at AE gain 1 (new float32 arrays)."""
+        """B_i = G * (V_i * e_i * R_i): the linear optics at AE gain 1 (work buffers, valid until
+        the next call)."""
         cfg = self.config
         out = []
         for i, a in enumerate(arrays):
             f = np.float32(cfg.lens_factor(i))
-            b = a * self.vignetting[i] if self.vignetting is not None else a.copy()
+            b = self._scratch("lin", i)
+            if self.vignetting is not None:
+                np.multiply(a, self.vignetting[i], out=b)
+            else:
+                np.copyto(b, a)
             if f != 1.0:
                 b *= f
             if self.psf_kernel is not None:
                 k = self.psf_kernel
-                b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT)
+                b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, dst=self._scratch("psf", i), borderType=cv2.BORDER_REFLECT)
             out.append(b)
         return out
 
-    def _meter(self, B, g: float) -> float:
-        """Mean of clip(g B, 0, 255) over both image circles (DN); no upper clip without 8 bits."""
-        m = 0.0
-        for b, w in zip(B, self._meter_w):
-            m += float(np.dot(np.clip(b.ravel() * np.float32(g), 0.0, self._full_scale), w))
-        return m
+    def _meter_one(self, y, i) -> float:
+        """Lens i's share of the AE metering: <clip(y, 0, 255), w_i> for its exposed image y (no
+        upper clip without 8 bits); the two shares sum to the mean over both image circles (DN)."""
+        c = self._scratch("clip", i).reshape(-1)
+        np.clip(y.reshape(-1), 0.0, self._full_scale, out=c)
+        return float(np.dot(c, self._meter_w[i]))
 
     def _settle(self, B) -> float:
         """Steady-state AE gain for the linear images B: the g with m(g) = ae_target_dn, clamped
@@ -419,22 +462,28 @@ class SensorModel:
         _, arrays = self._inputs(images)
         return self._settle(self._linear(arrays))
 
-    def _finish(self, B, g: float, rng) -> list[np.ndarray]:
+    def _finish(self, B, g: float, rng, meter: bool = False) -> list[np.ndarray]:
+        """Exposure g, noise and 8 bits on the linear images B: new float32 arrays. With
+        ``meter``, also meters the exposed images (self._metered) on the way."""
         cfg = self.config
-        outs = []
-        for b in B:
-            y = b * np.float32(g) if g != 1.0 else b
+        outs, m = [], 0.0
+        for i, b in enumerate(B):
+            y = np.multiply(b, np.float32(g)) if g != 1.0 else b.copy()
+            if meter:
+                m += self._meter_one(y, i)
             if cfg.has_noise:
-                var = np.maximum(y, 0.0)
+                var = cv2.max(y, 0.0, dst=self._scratch("var", i))     # np.maximum(y, 0), exactly
                 var *= np.float32(cfg.shot_noise_dn_per_e)
                 var += np.float32(cfg.read_noise_dn ** 2)
-                np.sqrt(var, out=var)
-                var *= rng.standard_normal(y.shape, dtype=np.float32)
-                y = y + var
+                cv2.sqrt(var, dst=var)                                   # IEEE sqrt, as np.sqrt
+                var *= standard_normal_f32(rng, self._scratch("noise", i))
+                y += var
             if cfg.quantize_8bit:
                 np.rint(y, out=y)
                 np.clip(y, 0.0, FULL_SCALE_DN, out=y)
             outs.append(y)
+        if meter:
+            self._metered = m
         return outs
 
     def apply(self, images, time_s: float | None = None) -> list:
@@ -474,8 +523,7 @@ class SensorModel:
                 g = self._gain * math.exp(a * math.log(cfg.ae_target_dn / m))
                 g = min(max(g, cfg.ae_min_gain), cfg.ae_max_gain)
             self._gain = g
-            self._metered = self._meter(B, g)
-        outs = self._finish(B, g, self._rng)
+        outs = self._finish(B, g, self._rng, meter=cfg.auto_exposure)
         self._t_last, self.frame = t, self.frame + 1
         return self._outputs(originals, outs)
 

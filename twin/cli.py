@@ -159,7 +159,7 @@ def servo(displacement, plant, scene, desired_joints, desired_pose, method, widt
 
 @cli.command()
 @click.option("--out", default="bench-out/bench.json", show_default=True, type=click.Path(dir_okay=False))
-@click.option("--section", "sections", multiple=True, type=click.Choice(["control", "render", "arm", "replay"]),
+@click.option("--section", "sections", multiple=True, type=click.Choice(["control", "render", "sensor", "arm", "replay"]),
               help="sections to run (default all)")
 @click.option("--quick", is_flag=True, help="few repetitions (smoke test)")
 @click.option("--renderer", "renderers", multiple=True, type=click.Choice(RENDERERS),

@@ -82,6 +82,7 @@ class Cell:
     describe: dict = field(default_factory=dict)
     view: dict | None = None
     last_timings_ms: dict = field(default_factory=dict)
+    offloaded: bool = False
 
     @property
     def scene(self):
@@ -95,10 +96,56 @@ class Cell:
         """The ideal images (no sensor) at a rig pose, in the world's current state."""
         return self.world.render(T_world_rig, iteration, lenses, self.with_range)
 
+    def offload(self, servo, needs_ranges: bool = False) -> bool:
+        """With render workers, move each lens's per-frame work into the worker that renders it:
+        the sensor model, the robot mask and the servo's share of the normal equations
+        (``servo.lens_parts()``, :class:`twin.control.LensServo`). Acquisitions then carry each
+        lens's :class:`~twin.control.LensTerms` (``LensImage.terms``) and the servo steps from
+        them (``servo.step_terms``): the same calls on the same images as in one process, so the
+        same trajectory bit for bit, with the two lenses' work in parallel. Returns whether it
+        offloaded (not without workers, nor for a servo without ``lens_parts``). A :meth:`reset`
+        undoes it."""
+        parts = getattr(servo, "lens_parts", None)
+        if not (getattr(self.world, "parallel", False) and callable(parts)):
+            return False
+        parts = parts()
+        masks = self.desired_robot_masks if self.self_mask else None
+        self.world.renderer.install([LensPipeline(i, self.sensor, parts.get(i), None if masks is None else masks[i],
+                                                  self.self_mask, needs_ranges)
+                                     for i in range(len(self.rig.cameras))])
+        self.offloaded = True
+        return True
+
+    def _acquire_offloaded(self, iteration: int, time_s: float) -> list:
+        t0 = time.perf_counter()
+        if self.scene is not None:
+            self.scene.set_time(time_s)
+        sensor, n = self.sensor, len(self.rig.cameras)
+        t = sensor.frame_time(time_s)
+        T = self.plant.rig_pose()
+        if sensor.needs_linear_for_gain():   # the first frame's AE settles on both lenses' images
+            B = self.world.render(T, iteration, None, self.with_range, self.self_mask, post_args=[("linear",)] * n)
+            res = self.world.renderer.repost([("finish", sensor.frame_gain(t, B), True)] * n)
+        else:
+            g = sensor.frame_gain(t)
+            res = self.world.render(T, iteration, None, self.with_range, self.self_mask,
+                                    post_args=[("finish", g, False)] * n)
+        metered = 0.0
+        for r in res:
+            metered += r["share"]
+        sensor.end_frame(t, metered)
+        out = [LensImage(np.asarray(r["image"], np.float32), m, r["range_m"], r["robot_mask"], r["terms"])
+               for r, m in zip(res, self.world.renderer.masks)]
+        worker = {k: max(r["ms"][k] for r in res) for k in res[0]["ms"]}
+        self.last_timings_ms = {"workers": 1e3 * (time.perf_counter() - t0), **{f"worker_{k}": v for k, v in worker.items()}}
+        return out
+
     def acquire(self, iteration: int = 0, time_s: float | None = None) -> list:
         """One acquisition at the plant's current pose and scene time ``time_s`` (default: the
         iteration's frame time), through the sensor model: [LensImage c1, LensImage c2]."""
         time_s = iteration * self.spec.loop.frame_period_s if time_s is None else float(time_s)
+        if self.offloaded:
+            return self._acquire_offloaded(iteration, time_s)
         t0 = time.perf_counter()
         if self.scene is not None:
             self.scene.set_time(time_s)
@@ -157,6 +204,9 @@ class Cell:
             else:
                 _check_free_poses(spec, self.scene, T_des, T_start)
         sensor = _sensor(spec, self.rig)
+        if self.offloaded:
+            self.world.renderer.install([None] * len(self.rig.cameras))
+            self.offloaded = False
         if self.scene is not None:
             self.scene.set_time(DESIRED_TIME_S)
         if arm:
@@ -193,6 +243,43 @@ class Cell:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class LensPipeline:
+    """What a render worker does with its lens's image in an offloaded run (:meth:`Cell.offload`):
+    the sensor model at the frame's gain, the robot mask joined with the desired one, and the
+    servo's :class:`~twin.control.LensTerms` -- the calls :meth:`Cell.acquire` and
+    ``PhotometricServo.step`` make for that lens in one process.
+
+    Called as ``pipeline(lens_image, args)`` with ``("linear",)`` (the lens's linear image, for the
+    first frame's auto-exposure) or ``("finish", gain, reuse_linear)``; the latter returns
+    ``{"image", "range_m", "robot_mask", "share", "terms", "ms"}`` (the image as uint8 when the
+    sensor quantises: the same values, a quarter of the bytes through the pipe)."""
+
+    def __init__(self, lens: int, sensor: SensorModel, part, desired_robot_mask, self_mask: bool, needs_ranges: bool):
+        self.lens, self.sensor, self.part = int(lens), sensor, part
+        self.desired_robot_mask, self.self_mask, self.needs_ranges = desired_robot_mask, bool(self_mask), needs_ranges
+        self._B = None
+
+    def __call__(self, li: LensImage, args):
+        t0 = time.perf_counter()
+        if args[0] == "linear":
+            self._B = self.sensor.lens_linear(self.lens, li)
+            return self._B
+        _, g, reuse = args
+        B = self._B if reuse else self.sensor.lens_linear(self.lens, li)
+        y, share = self.sensor.lens_finish(self.lens, B, g)
+        t1 = time.perf_counter()
+        robot = li.robot_mask
+        if self.self_mask and robot is not None:
+            robot = robot | self.desired_robot_mask
+        terms = None
+        if self.part is not None:
+            terms = self.part.terms(y, li.range_m if self.needs_ranges else None, robot, keep_e=False)
+        t2 = time.perf_counter()
+        image = y.astype(np.uint8) if self.sensor.config.quantize_8bit else y
+        return {"image": image, "range_m": li.range_m, "robot_mask": robot, "share": share, "terms": terms,
+                "ms": {"sensor": 1e3 * (t1 - t0), "feature_L": 1e3 * (t2 - t1)}}
 
 
 class AnalyticWorld:

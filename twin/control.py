@@ -179,17 +179,20 @@ class LensServo:
         t0 = time.perf_counter()
         pre = preprocess(image, self.feature_config.blur_sigma_px)
         e = self.lens.intensities(pre) - self.s_star
-        if self.L_at == "current":
-            LT = self.lens.interaction_T(pre, range_m, out=self._LT_buf)
-        elif self.L_at == "desired":
-            LT = self._LT_star
-        else:
-            LT = self.lens.interaction_T(0.5 * (pre + self._pre_star), range_m, out=self._LT_buf)
         keep = None
         if exclude is not None:
             keep = keep_images([exclude], (0,), self.feature_config)[0].reshape(-1)[self.lens.flat_index]
+        # 0/1 row weights: applied to the gradients while L is built (multiplying by 0 or 1 is
+        # exact, so this is the weighted normal equations' sqrt(w) L bit for bit, without a pass)
+        if self.L_at == "current":
+            LT = self.lens.interaction_T(pre, range_m, out=self._LT_buf, row_scale=keep)
+        elif self.L_at == "desired":
+            LT = self._LT_star if keep is None else np.multiply(self._LT_star, keep, out=self._LT_buf)
+        else:
+            LT = self.lens.interaction_T(0.5 * (pre + self._pre_star), range_m, out=self._LT_buf, row_scale=keep)
         if keep is not None:
-            H, g = normal_equations(LT, e, keep)
+            H = (LT @ LT.T).astype(np.float64)
+            g = (LT @ (keep * e.astype(np.float32, copy=False))).astype(np.float64)
             n_rows = float(keep.sum())
             cost = float(np.dot(keep.astype(np.float64), e.astype(np.float64) ** 2))
         else:
@@ -242,10 +245,12 @@ class PhotometricServo:
         """
         terms = [p.terms(images[i], None if ranges is None else ranges[i], None if exclude is None else exclude[i])
                  for p, i in zip(self.parts, self.feature.used)]
-        return self.step_terms(terms)
+        return self.step_terms(terms, feature_ms=sum(t.feature_ms for t in terms))
 
-    def step_terms(self, terms) -> ControlStep:
+    def step_terms(self, terms, feature_ms: float = 0.0) -> ControlStep:
         """The twist from the used lenses' :class:`LensTerms` (c1 first): H = sum H_i, g = sum g_i.
+        ``feature_ms``: the time this process spent on the terms (0 when render workers computed
+        them: their time is the acquisition's).
 
         Raises:
             DegenerateInteraction: see :func:`solve_twist`.
@@ -262,5 +267,5 @@ class PhotometricServo:
         v = solve_twist(H, g, self.config, n_rows=n_rows)
         t2 = time.perf_counter()
         return ControlStep(v_rig=v, e=e, cost=cost, cond=cond,
-                           timings_ms={"feature_L": sum(t.feature_ms for t in terms), "solve": 1e3 * (t2 - t1)},
+                           timings_ms={"feature_L": feature_ms, "solve": 1e3 * (t2 - t1)},
                            extra=extra)

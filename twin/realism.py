@@ -50,8 +50,14 @@ output mean's EV error decays as exp(-t / tau): 63 % recovered after tau. The fi
 :meth:`SensorModel.reset` is taken with the AE settled on it (the camera was running before the
 run started): g_0 solves m(g_0) = ae_target_dn.
 
-Determinism: one ``numpy.random.Generator(PCG64)`` per stream, from ``SeedSequence(seed)``
-children: child 0 feeds the run's frames, child 1 every :meth:`SensorModel.desired` call.
+Determinism: one ``numpy.random.Generator(PCG64)`` per stream: lens i's run frames draw from
+``SeedSequence(seed, spawn_key=(0, i))`` (one stream per lens, so that a lens's noise is the same
+whether the other lens is drawn in this process, in a render worker, or not at all), every
+:meth:`SensorModel.desired` call from ``SeedSequence(seed).spawn(2)[1]``.
+
+Per lens, a frame is :meth:`SensorModel.lens_linear` then :meth:`SensorModel.lens_finish` at the
+frame's gain (:meth:`SensorModel.frame_gain`); :meth:`SensorModel.apply` is exactly that for both
+lenses, so a render worker holding a copy of the model computes the same image for its lens.
 
 This module imports no PyBullet (numeric core).
 """
@@ -346,14 +352,15 @@ class SensorModel:
         n = sum(int(m.sum()) for m in circles)
         self._meter_w = tuple((m.astype(np.float32) / max(n, 1)).ravel() for m in circles)
         self._seeds = np.random.SeedSequence(config.seed).spawn(2)
+        self._lens_seeds = tuple(np.random.SeedSequence(config.seed, spawn_key=(0, i)) for i in range(len(cameras)))
         self._buffers: dict = {}
         self.reset()
 
     # --- state ----------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Back to the start: run noise stream at its first draw, AE unsettled, frame count 0."""
-        self._rng = np.random.Generator(np.random.PCG64(self._seeds[0]))
+        """Back to the start: run noise streams at their first draw, AE unsettled, frame count 0."""
+        self._rngs = [np.random.Generator(np.random.PCG64(sq)) for sq in self._lens_seeds]
         self._gain = None  # AE gain of the last frame
         self._metered = None  # metered mean of the last frame (DN)
         self._t_last = None
@@ -403,22 +410,22 @@ class SensorModel:
     def _linear(self, arrays) -> list[np.ndarray]:
         """B_i = G * (V_i * e_i * R_i): the linear optics at AE gain 1 (work buffers, valid until
         the next call)."""
+        return [self._linear_one(i, a) for i, a in enumerate(arrays)]
+
+    def _linear_one(self, i: int, a) -> np.ndarray:
         cfg = self.config
-        out = []
-        for i, a in enumerate(arrays):
-            f = np.float32(cfg.lens_factor(i))
-            b = self._scratch("lin", i)
-            if self.vignetting is not None:
-                np.multiply(a, self.vignetting[i], out=b)
-            else:
-                np.copyto(b, a)
-            if f != 1.0:
-                b *= f
-            if self.psf_kernel is not None:
-                k = self.psf_kernel
-                b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, dst=self._scratch("psf", i), borderType=cv2.BORDER_REFLECT)
-            out.append(b)
-        return out
+        f = np.float32(cfg.lens_factor(i))
+        b = self._scratch("lin", i)
+        if self.vignetting is not None:
+            np.multiply(a, self.vignetting[i], out=b)
+        else:
+            np.copyto(b, a)
+        if f != 1.0:
+            b *= f
+        if self.psf_kernel is not None:
+            k = self.psf_kernel
+            b = cv2.sepFilter2D(b, cv2.CV_32F, k, k, dst=self._scratch("psf", i), borderType=cv2.BORDER_REFLECT)
+        return b
 
     def _meter_one(self, y, i) -> float:
         """Lens i's share of the AE metering: <clip(y, 0, 255), w_i> for its exposed image y (no
@@ -462,29 +469,33 @@ class SensorModel:
         _, arrays = self._inputs(images)
         return self._settle(self._linear(arrays))
 
-    def _finish(self, B, g: float, rng, meter: bool = False) -> list[np.ndarray]:
-        """Exposure g, noise and 8 bits on the linear images B: new float32 arrays. With
-        ``meter``, also meters the exposed images (self._metered) on the way."""
-        cfg = self.config
+    def _finish(self, B, g: float, rngs, meter: bool = False) -> list[np.ndarray]:
+        """Exposure g, noise and 8 bits on the linear images B (lens i drawing from ``rngs[i]``):
+        new float32 arrays. With ``meter``, also meters the exposed images (self._metered)."""
         outs, m = [], 0.0
         for i, b in enumerate(B):
-            y = np.multiply(b, np.float32(g)) if g != 1.0 else b.copy()
-            if meter:
-                m += self._meter_one(y, i)
-            if cfg.has_noise:
-                var = cv2.max(y, 0.0, dst=self._scratch("var", i))     # np.maximum(y, 0), exactly
-                var *= np.float32(cfg.shot_noise_dn_per_e)
-                var += np.float32(cfg.read_noise_dn ** 2)
-                cv2.sqrt(var, dst=var)                                   # IEEE sqrt, as np.sqrt
-                var *= standard_normal_f32(rng, self._scratch("noise", i))
-                y += var
-            if cfg.quantize_8bit:
-                np.rint(y, out=y)
-                np.clip(y, 0.0, FULL_SCALE_DN, out=y)
+            y, share = self._finish_one(i, b, g, rngs[i], meter)
             outs.append(y)
+            m += share
         if meter:
             self._metered = m
         return outs
+
+    def _finish_one(self, i: int, b, g: float, rng, meter: bool) -> tuple[np.ndarray, float]:
+        cfg = self.config
+        y = np.multiply(b, np.float32(g)) if g != 1.0 else b.copy()
+        share = self._meter_one(y, i) if meter else 0.0
+        if cfg.has_noise:
+            var = cv2.max(y, 0.0, dst=self._scratch("var", i))     # np.maximum(y, 0), exactly
+            var *= np.float32(cfg.shot_noise_dn_per_e)
+            var += np.float32(cfg.read_noise_dn ** 2)
+            cv2.sqrt(var, dst=var)                                   # IEEE sqrt, as np.sqrt
+            var *= standard_normal_f32(rng, self._scratch("noise", i))
+            y += var
+        if cfg.quantize_8bit:
+            np.rint(y, out=y)
+            np.clip(y, 0.0, FULL_SCALE_DN, out=y)
+        return y, share
 
     def apply(self, images, time_s: float | None = None) -> list:
         """One acquisition of both lenses.
@@ -500,32 +511,84 @@ class SensorModel:
             effect off (``ideal``), a bit-exact float32 copy of the input.
         """
         originals, arrays = self._inputs(images)
-        cfg = self.config
-        if time_s is None:
-            t = 0.0 if self._t_last is None else self._t_last + self.frame_period_s
-        else:
-            t = float(time_s)
-            if self._t_last is not None and not (t >= self._t_last):
-                raise ValueError(f"time_s: expected >= the previous frame's time {self._t_last}, got {time_s!r}")
-        if cfg.is_ideal:
-            self._t_last, self.frame = t, self.frame + 1
+        t = self.frame_time(time_s)
+        if self.config.is_ideal:
+            self.end_frame(t)
             return self._outputs(originals, [a.copy() for a in arrays])
         B = self._linear(arrays)
-        g = 1.0
-        if cfg.auto_exposure:
-            if self._gain is None:
-                g = self._settle(B)
-            else:
-                dt = t - self._t_last
-                tau = cfg.ae_time_constant_s
-                a = 1.0 if tau == 0 else -math.expm1(-dt / tau)
-                m = max(self._metered, 1e-6)
-                g = self._gain * math.exp(a * math.log(cfg.ae_target_dn / m))
-                g = min(max(g, cfg.ae_min_gain), cfg.ae_max_gain)
-            self._gain = g
-        outs = self._finish(B, g, self._rng, meter=cfg.auto_exposure)
-        self._t_last, self.frame = t, self.frame + 1
+        g = self.frame_gain(t, B)
+        outs, m = [], 0.0
+        for i, b in enumerate(B):
+            y, share = self.lens_finish(i, b, g)
+            outs.append(y)
+            m += share
+        self.end_frame(t, m)
         return self._outputs(originals, outs)
+
+    # --- one lens of a frame (what a render worker runs for its lens) ---------------------------
+
+    def frame_time(self, time_s: float | None = None) -> float:
+        """The next frame's time (s): ``time_s``, or one frame period after the last frame.
+
+        Raises:
+            ValueError: ``time_s`` earlier than the previous frame's.
+        """
+        if time_s is None:
+            return 0.0 if self._t_last is None else self._t_last + self.frame_period_s
+        t = float(time_s)
+        if self._t_last is not None and not (t >= self._t_last):
+            raise ValueError(f"time_s: expected >= the previous frame's time {self._t_last}, got {time_s!r}")
+        return t
+
+    def needs_linear_for_gain(self) -> bool:
+        """True when the next frame's gain depends on its own images (the AE settles on the first
+        frame): :meth:`frame_gain` then needs both lenses' :meth:`lens_linear` images."""
+        return self.config.auto_exposure and self._gain is None and not self.config.is_ideal
+
+    def frame_gain(self, t: float, B=None) -> float:
+        """The exposure gain g_k of the frame at time ``t`` (1.0 without AE): the AE lag from the
+        last frame's metered mean, or, on the first frame, the gain that settles on ``B`` (both
+        lenses' :meth:`lens_linear` images). Records it as the current AE gain."""
+        cfg = self.config
+        if not cfg.auto_exposure or cfg.is_ideal:
+            return 1.0
+        if self._gain is None:
+            if B is None:
+                raise ValueError("the first frame's AE gain settles on its images: pass both lenses' linear images")
+            g = self._settle(B)
+        else:
+            dt = t - self._t_last
+            tau = cfg.ae_time_constant_s
+            a = 1.0 if tau == 0 else -math.expm1(-dt / tau)
+            m = max(self._metered, 1e-6)
+            g = self._gain * math.exp(a * math.log(cfg.ae_target_dn / m))
+            g = min(max(g, cfg.ae_min_gain), cfg.ae_max_gain)
+        self._gain = g
+        return g
+
+    def lens_linear(self, i: int, image) -> np.ndarray:
+        """B_i of lens i's ideal image (a work buffer, valid until the lens's next call)."""
+        a = np.asarray(getattr(image, "image", image), dtype=np.float32)
+        if a.shape != self.shapes[i]:
+            raise ValueError(f"images[{i}]: expected shape {self.shapes[i]}, got {a.shape}")
+        if self.config.is_ideal:
+            return a
+        return self._linear_one(i, a)
+
+    def lens_finish(self, i: int, B_i, g: float) -> tuple[np.ndarray, float]:
+        """Lens i's image at gain g from its linear image (noise from lens i's stream): a new
+        float32 array and its share of the AE metering (0 without AE; the frame's metered mean is
+        the sum of the lenses' shares, c1 first)."""
+        if self.config.is_ideal:
+            return np.array(B_i, dtype=np.float32, copy=True), 0.0
+        return self._finish_one(i, B_i, g, self._rngs[i], self.config.auto_exposure)
+
+    def end_frame(self, t: float, metered: float = 0.0) -> None:
+        """Close the frame at time ``t``: its metered mean (the sum of the lenses' shares) feeds
+        the next frame's AE gain."""
+        if self.config.auto_exposure and not self.config.is_ideal:
+            self._metered = metered
+        self._t_last, self.frame = t, self.frame + 1
 
     def desired(self, images) -> list:
         """The desired acquisition, as the real system took it: once, with the camera settled on
@@ -541,4 +604,4 @@ class SensorModel:
         B = self._linear(arrays)
         g = self._settle(B) if cfg.auto_exposure else 1.0
         rng = np.random.Generator(np.random.PCG64(self._seeds[1]))
-        return self._outputs(originals, self._finish(B, g, rng))
+        return self._outputs(originals, self._finish(B, g, [rng] * len(B)))

@@ -49,12 +49,16 @@ class LensImage:
         range_m: (H, W) float32 distance from the lens centre to the surface along each pixel's
             ray (m), NaN where no surface was hit; None unless requested.
         robot_mask: (H, W) bool, True where the robot's own links are seen (None unless requested).
+        terms: the lens's share of the control law's normal equations
+            (:class:`twin.control.LensTerms`) when the process that rendered the lens computed it
+            (:meth:`twin.cell.Cell.offload`), else None.
     """
 
     image: np.ndarray
     mask: np.ndarray | None
     range_m: np.ndarray | None = None
     robot_mask: np.ndarray | None = None
+    terms: Any = None
 
     @classmethod
     def blank(cls, camera) -> "LensImage":

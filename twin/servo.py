@@ -229,7 +229,10 @@ def run_loop(
             try:
                 rng = [a.range_m for a in acq] if needs_ranges else None
                 exclude = [a.robot_mask for a in acq]
-                if any(m is not None for m in exclude):    # the robot's own links: left out of s and L
+                terms = [a.terms for a in acq if getattr(a, "terms", None) is not None]
+                if terms:                                  # the lenses' shares, computed where they were rendered
+                    cs = servo.step_terms(terms)
+                elif any(m is not None for m in exclude):  # the robot's own links: left out of s and L
                     cs = servo.step(images, rng, exclude=exclude)
                 else:
                     cs = servo.step(images, rng)

@@ -80,6 +80,8 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
     with cell:
         servo = m.build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images, spec.feature, spec.control,
                         options, cell.desired_ranges)
+        if cell.offload(servo, m.needs_ranges):     # render workers also do each lens's sensor and L
+            cell.describe["lens_work_in_render_workers"] = True
         header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene.name,
                   "paper": spec.paper.get(method)}
         extra, sinks = list(sinks), [SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)]

@@ -47,15 +47,20 @@ class World:
         return self.renderer is not None and not hasattr(self.renderer, "render_lens")
 
     def render(self, T_world_rig, iteration: int = 0, lenses=None, with_range: bool = False,
-               robot_mask: bool = False) -> list:
+               robot_mask: bool = False, post_args=None) -> list:
         """The ideal images of the lenses at rig pose ``T_world_rig`` in the world's current state,
         lit as the scene is at servo ``iteration``. Only ``lenses`` are drawn (others come back
         blank), except with render workers, which always draw both. With ``robot_mask`` (and the
-        arm in the world) each image marks where the arm's own links are seen."""
+        arm in the world) each image marks where the arm's own links are seen. ``post_args``
+        (render workers only): arguments of the workers' post-processing, whose results come back
+        instead of the images (:meth:`ParallelDHRenderer.install`)."""
         light = self.scene.light_at(iteration) if self.scene is not None else None
         poses = [np.asarray(T_world_rig, float) @ T for T in self.T_flange_lens]
         if self.parallel:
-            return self.renderer.render(poses, light=light, with_range=with_range, robot_mask=robot_mask)
+            return self.renderer.render(poses, light=light, with_range=with_range, robot_mask=robot_mask,
+                                        post_args=post_args)
+        if post_args is not None:
+            raise ValueError("post-processing arguments need render workers")
         bodies = (self.robot.body_id,) if robot_mask and self.robot is not None else ()
         if lenses is None or tuple(lenses) == tuple(range(len(poses))):
             return self.renderer.render(poses, light=light, with_range=with_range, mask_bodies=bodies)
@@ -136,7 +141,9 @@ def open_world(scene: str | None = None, seed: int = 0, *, overrides: dict | Non
 
 def render_worker(conn, spec: dict) -> None:  # pragma: no cover - runs in a child process
     """Main function of a ParallelDHRenderer worker: open the world of ``spec`` and render its lens
-    on request."""
+    on request; with a post-processing callable installed (:meth:`ParallelDHRenderer.install`),
+    a request that carries arguments for it is answered with ``post(lens_image, args)`` instead of
+    the image, and ``repost`` applies it again to the last image with new arguments."""
     try:
         import cv2
 
@@ -147,6 +154,7 @@ def render_worker(conn, spec: dict) -> None:  # pragma: no cover - runs in a chi
                            settings=spec["settings"])
         renderer = world.renderer
         conn.send(("ready", renderer.masks[0], renderer.describe()))
+        post, last = None, None
         while True:
             msg = conn.recv()
             if msg[0] == "close":
@@ -154,14 +162,25 @@ def render_worker(conn, spec: dict) -> None:  # pragma: no cover - runs in a chi
             if msg[0] == "stats":
                 conn.send(("stats", dict(renderer.stats)))
                 continue
-            _, q, t_s, light, T, with_range, robot_mask = msg
+            if msg[0] == "install":
+                post = msg[1]
+                conn.send(("installed",))
+                continue
+            if msg[0] == "repost":
+                conn.send(("post", post(last, msg[1])))
+                continue
+            _, q, t_s, light, T, with_range, robot_mask, post_args = msg
             if world.robot is not None and q is not None:
                 world.robot.set_joint_positions(np.asarray(q, dtype=float))
             if t_s is not None:
                 world.scene.set_time(t_s)
             bodies = (world.robot.body_id,) if robot_mask and world.robot is not None else ()
             li = renderer.render([T], light, with_range, bodies)[0]
-            conn.send(("image", li.image, li.range_m, li.robot_mask))
+            if post is not None and post_args is not None:
+                last = li
+                conn.send(("post", post(li, post_args)))
+            else:
+                conn.send(("image", li.image, li.range_m, li.robot_mask))
         world.close()
     except Exception:
         try:
@@ -245,9 +264,13 @@ class ParallelDHRenderer:
             raise
 
     def render(self, T_world_lenses, light: LightSettings | None = None, with_range: bool = False, *,
-               joint_positions=None, time_s: float | None = None, robot_mask: bool = False) -> list:
+               joint_positions=None, time_s: float | None = None, robot_mask: bool = False,
+               post_args=None) -> list:
         """Like :meth:`DHRenderer.render`; the world state is ``joint_positions`` (default: the robot
-        object's current ones) and ``time_s`` (default: the scene object's current time)."""
+        object's current ones) and ``time_s`` (default: the scene object's current time).
+
+        ``post_args``: one argument per lens for the workers' installed post-processing
+        (:meth:`install`); the result is then the list of what it returned, one per lens."""
         if self._closed:
             raise RuntimeError("ParallelDHRenderer is closed")
         if len(T_world_lenses) != len(self.cameras):
@@ -258,20 +281,43 @@ class ParallelDHRenderer:
             time_s = self._scene_obj.time_s
         q = None if joint_positions is None else np.asarray(joint_positions, dtype=float)
         light = self.settings.light if light is None else light
-        for conn, T in zip(self._conns, T_world_lenses):
-            conn.send(("render", q, time_s, light, np.asarray(T, dtype=float), bool(with_range), bool(robot_mask)))
+        args = [None] * len(self._conns) if post_args is None else list(post_args)
+        for conn, T, a in zip(self._conns, T_world_lenses, args):
+            conn.send(("render", q, time_s, light, np.asarray(T, dtype=float), bool(with_range), bool(robot_mask), a))
         out = []
         for conn, mask in zip(self._conns, self.masks):
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                self.close()
-                raise RuntimeError("a render worker died") from None
-            if msg[0] == "error":
-                self.close()
-                raise RuntimeError(f"render worker failed:\n{msg[1]}")
-            out.append(LensImage(msg[1], mask, msg[2], msg[3]))
+            msg = self._receive(conn)
+            out.append(msg[1] if msg[0] == "post" else LensImage(msg[1], mask, msg[2], msg[3]))
         return out
+
+    def install(self, posts) -> None:
+        """Give worker i the picklable callable ``posts[i]`` (or None): ``post(lens_image, args)``
+        runs in the worker on its lens's image whenever :meth:`render` passes arguments for it --
+        per-lens work done where the lens is rendered, in parallel."""
+        if self._closed:
+            raise RuntimeError("ParallelDHRenderer is closed")
+        for conn, post in zip(self._conns, posts):
+            conn.send(("install", post))
+        for conn in self._conns:
+            self._receive(conn)
+
+    def repost(self, post_args) -> list:
+        """The installed post-processing applied again to each worker's last image, with new
+        arguments (one per lens); returns what it returned."""
+        for conn, a in zip(self._conns, post_args):
+            conn.send(("repost", a))
+        return [self._receive(conn)[1] for conn in self._conns]
+
+    def _receive(self, conn):
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            self.close()
+            raise RuntimeError("a render worker died") from None
+        if msg[0] == "error":
+            self.close()
+            raise RuntimeError(f"render worker failed:\n{msg[1]}")
+        return msg
 
     def worker_stats(self) -> list:
         """Each worker's :attr:`DHRenderer.stats`."""

@@ -242,3 +242,12 @@ def test_interaction_matrix_against_finite_differences(world, fd_acquisitions, n
         else:
             assert c > 0.94, (k, c)
             assert 0.3 < scale < 0.6, (k, scale)  # rho = 1 m against a room 1.2-3.4 m away
+
+
+def test_bench_times_every_registered_method():
+    from twin.apps.bench import bench_methods
+
+    out = bench_methods(width=48, n=1)
+    assert set(out["by_method"]) == set(tm.names())
+    assert all(r["ms"] > 0 for r in out["by_method"].values())
+    assert out["by_method"]["dhpvs"]["ratio_to_dhpvs"] == 1.0

@@ -1,5 +1,5 @@
 """Sensor realism (twin.realism): each effect changes the images as specified and is deterministic
-under its seed (issue #8, sensor part)."""
+under its seed."""
 
 import dataclasses
 import json

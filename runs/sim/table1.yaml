@@ -32,7 +32,7 @@ difficulties:               # paper: d1 +-[0, 0.33] m^3, +-[0, 7.5] deg^3; d2 [0
 methods: [dhpvs, hpvs-c1, hpvs-c2]
 
 run:                        # passed into every run (same fields as a run file's sections)
-  camera: {width: 200}      # px per lens (the issue's benchmark width)
+  camera: {width: 200}      # px per lens (the benchmarks' width)
   feature: {blur_sigma_px: 1.0, rho_m: 1.0}   # paper: rho = 1 m for every pixel
   # GN, v = -lambda L+ e in 1/s, integrated over one frame period: lambda * dt = 30 / 30 = 1 per
   # iteration, i.e. one full Gauss-Newton step per acquisition, as the paper's simulator most likely

@@ -38,7 +38,36 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
             row[f"blur{blur:g}_ms"] = round(median_ms(lambda: servo.step(imgs), n), 3)
             row["n_pixels"] = feat.n_pixels
         out[str(W)] = row
+    out["methods"] = bench_methods(n=n)
     return out
+
+
+def bench_methods(width: int = 200, n: int = 30) -> dict:
+    """One iteration of every registered method (its default options, both lenses' images, the
+    default feature and control settings) at ``width``, median ms, and its ratio to dhpvs's."""
+    import cv2
+
+    from twin import methods
+    from twin.calib import load_rig
+    from twin.control import ControlConfig
+    from twin.photometric import FeatureConfig
+
+    rng = np.random.default_rng(0)
+    rig = load_rig(width=width)
+    imgs, imgs_star = ([cv2.GaussianBlur(rng.uniform(0, 255, (width, width)).astype(np.float32), (0, 0), 3)
+                        for _ in range(2)] for _ in range(2))
+    ranges = [np.full((width, width), 1.5, np.float32) for _ in range(2)]
+    rows = {}
+    for name in methods.names():
+        m = methods.get(name)
+        servo = m.build(rig.cameras, rig.T_flange_camera, imgs_star, FeatureConfig(), ControlConfig(),
+                        desired_ranges=ranges if m.needs_ranges else None)
+        r = ranges if m.needs_ranges else None
+        rows[name] = {"ms": round(median_ms(lambda: servo.step(imgs, r), n), 3)}
+    base = rows.get("dhpvs", {}).get("ms")
+    for row in rows.values():
+        row["ratio_to_dhpvs"] = round(row["ms"] / base, 2) if base else None
+    return {"width": width, "by_method": rows}
 
 
 def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: int = 0, calib=None,

@@ -247,7 +247,7 @@ def test_interaction_matrix_against_finite_differences(world, fd_acquisitions, n
 def test_bench_times_every_registered_method():
     from twin.apps.bench import bench_methods
 
-    out = bench_methods(width=48, n=1)
-    assert set(out["by_method"]) == set(tm.names())
+    out = bench_methods(width=48, repeats=1)
+    assert {k.split(" ")[0] for k in out["by_method"]} == set(tm.names())
     assert all(r["ms"] > 0 for r in out["by_method"].values())
     assert out["by_method"]["dhpvs"]["ratio_to_dhpvs"] == 1.0

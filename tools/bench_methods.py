@@ -31,14 +31,20 @@ def main(argv=None) -> None:
 
     import twin.methods as tm
     from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.apps.bench import bench_methods
     from twin.calib import load_rig
     from twin.control import ControlConfig
     from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
-    from twin.methods.pgm import PGMOptions
     from twin.photometric import FeatureConfig
 
     if a.cv2_threads is not None:
         cv2.setNumThreads(a.cv2_threads)
+    out = bench_methods(width=a.width, repeats=a.repeats)  # what `twin bench --section control` reports
+    print(f"width {a.width}, cv2 threads {cv2.getNumThreads()}, OPENBLAS_NUM_THREADS "
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, {a.repeats} interleaved steps per method")
+    for label, row in out["by_method"].items():
+        print(f"{label:28s} feature_L {row['feature_L_ms']:6.2f}  solve {row['solve_ms']:5.2f}  total {row['ms']:6.2f} ms"
+              f"  x{row['ratio_to_dhpvs']:.2f}")
     rig = load_rig(width=a.width)
     world = AnalyticBoxWorld(seed=1)
     T_des = make_pose(t=[0.3, 0.2, 1.3])
@@ -48,36 +54,6 @@ def main(argv=None) -> None:
         return [x.image for x in lens], [x.range_m for x in lens]
 
     im_d, r_d = acq(T_des)
-    im, rng = acq(T_des @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))
-    cases = []
-    for name in tm.names():
-        if name == "dhpgm":
-            for lam in PGMOptions().levels():
-                cases.append((f"dhpgm (lambda_g {lam:g} px)", name, {"lambda_start_px": lam, "lambda_min_px": min(lam, 1.0)}))
-        else:
-            cases.append((name, name, None))
-    servos, ranges = {}, {}
-    for label, name, opts in cases:
-        m = tm.get(name)
-        servos[label] = m.build(rig.cameras, rig.T_flange_camera, im_d, FeatureConfig(), ControlConfig(), opts, r_d)
-        ranges[label] = rng if m.needs_ranges else None  # as the loop passes them
-    times = {label: [] for label in servos}
-    for label, sv in servos.items():
-        sv.step(im, ranges[label])  # warm-up (buffers, desired mixtures)
-    # Interleaved: every method steps once per round, so all see the same machine load.
-    for _ in range(a.repeats):
-        for label, sv in servos.items():
-            st = sv.step(im, ranges[label])
-            times[label].append((st.timings_ms["feature_L"], st.timings_ms["solve"]))
-            if hasattr(sv, "reset"):
-                sv.reset()  # keep dhpgm at the level under test
-    base = float(np.median(np.sum(times["dhpvs"], axis=1)))
-    print(f"width {a.width}, cv2 threads {cv2.getNumThreads()}, OPENBLAS_NUM_THREADS "
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, {a.repeats} interleaved steps per method")
-    for label, ts in times.items():
-        f, s = np.median(np.asarray(ts), axis=0)
-        tot = float(np.median(np.sum(ts, axis=1)))
-        print(f"{label:28s} feature_L {f:6.2f}  solve {s:5.2f}  total {tot:6.2f} ms  x{tot / base:.2f}")
     if a.run:
         print(f"closed-loop runs, {a.run} iterations from a d1-size start: mean control-law ms per step")
         T0 = T_des @ pose_from_tu([0.25, -0.2, 0.15], [6.0, -5.0, 7.0])

@@ -38,36 +38,64 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
             row[f"blur{blur:g}_ms"] = round(median_ms(lambda: servo.step(imgs), n), 3)
             row["n_pixels"] = feat.n_pixels
         out[str(W)] = row
-    out["methods"] = bench_methods(n=n)
+    out["methods"] = bench_methods(repeats=4 * n)
     return out
 
 
-def bench_methods(width: int = 200, n: int = 30) -> dict:
-    """One iteration of every registered method (its default options, both lenses' images, the
-    default feature and control settings) at ``width``, median ms, and its ratio to dhpvs's."""
-    import cv2
-
-    from twin import methods
+def bench_methods(width: int = 200, repeats: int = 120) -> dict:
+    """Control-law cost of every registered method at ``width``: step()'s ``feature_L`` +
+    ``solve`` (pre-blur, s, e, L, weights, normal equations, solve), median ms over ``repeats``
+    steps interleaved across the methods (all see the same load), on one analytic-world
+    acquisition 0.09 m / 3 deg from the desired pose; dhpgm at every lambda_g level of its
+    schedule. Each with its ratio to dhpvs's."""
+    import twin.methods as tm
+    from twin.analytic import AnalyticBoxWorld, lens_poses
     from twin.calib import load_rig
     from twin.control import ControlConfig
+    from twin.geometry import make_pose, pose_from_tu
+    from twin.methods.pgm import PGMOptions
     from twin.photometric import FeatureConfig
 
-    rng = np.random.default_rng(0)
     rig = load_rig(width=width)
-    imgs, imgs_star = ([cv2.GaussianBlur(rng.uniform(0, 255, (width, width)).astype(np.float32), (0, 0), 3)
-                        for _ in range(2)] for _ in range(2))
-    ranges = [np.full((width, width), 1.5, np.float32) for _ in range(2)]
+    world = AnalyticBoxWorld(seed=1)
+    T_world_desired = make_pose(t=[0.3, 0.2, 1.3])
+
+    def acquire(T_world_rig):
+        lens = world.render(rig.cameras, lens_poses(T_world_rig, rig.T_flange_camera))
+        return [x.image for x in lens], [x.range_m for x in lens]
+
+    im_star, r_star = acquire(T_world_desired)
+    im, r = acquire(T_world_desired @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))
+    cases = []
+    for name in tm.names():
+        if name == "dhpgm":
+            cases += [(f"dhpgm (lambda_g {lam:g} px)", name, {"lambda_start_px": lam, "lambda_min_px": min(lam, 1.0)})
+                      for lam in PGMOptions().levels()]
+        else:
+            cases.append((name, name, None))
+    servos, ranges = {}, {}
+    for label, name, opts in cases:
+        m = tm.get(name)
+        servos[label] = m.build(rig.cameras, rig.T_flange_camera, im_star, FeatureConfig(), ControlConfig(), opts, r_star)
+        ranges[label] = r if m.needs_ranges else None  # as the loop passes them
+    for label, servo in servos.items():
+        servo.step(im, ranges[label])  # warm-up (buffers, desired mixtures)
+    times = {label: [] for label in servos}
+    for _ in range(repeats):
+        for label, servo in servos.items():
+            st = servo.step(im, ranges[label])
+            times[label].append((st.timings_ms["feature_L"], st.timings_ms["solve"]))
+            if hasattr(servo, "reset"):
+                servo.reset()  # keep dhpgm at the level under test
     rows = {}
-    for name in methods.names():
-        m = methods.get(name)
-        servo = m.build(rig.cameras, rig.T_flange_camera, imgs_star, FeatureConfig(), ControlConfig(),
-                        desired_ranges=ranges if m.needs_ranges else None)
-        r = ranges if m.needs_ranges else None
-        rows[name] = {"ms": round(median_ms(lambda: servo.step(imgs, r), n), 3)}
-    base = rows.get("dhpvs", {}).get("ms")
+    for label, ts in times.items():
+        ts = np.asarray(ts)
+        rows[label] = {"feature_L_ms": round(float(np.median(ts[:, 0])), 3), "solve_ms": round(float(np.median(ts[:, 1])), 3),
+                       "ms": round(float(np.median(ts.sum(axis=1))), 3)}
+    base = rows["dhpvs"]["ms"] if "dhpvs" in rows else None
     for row in rows.values():
         row["ratio_to_dhpvs"] = round(row["ms"] / base, 2) if base else None
-    return {"width": width, "by_method": rows}
+    return {"width": width, "repeats": repeats, "by_method": rows}
 
 
 def bench_render(widths=(200, 300, 400), n: int = 30, scene: str = "lab", seed: int = 0, calib=None,

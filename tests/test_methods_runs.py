@@ -3,8 +3,6 @@ the example plug-in included: it is made discoverable as an installed distributi
 .dist-info with its entry point on PYTHONPATH, which spawned workers inherit), without pip."""
 
 import os
-import sys
-from pathlib import Path
 
 import pytest
 import yaml

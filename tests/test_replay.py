@@ -1,6 +1,5 @@
 """Real-experiment replays in the PyBullet cell, headless (small width)."""
 
-import json
 import os
 import subprocess
 import sys

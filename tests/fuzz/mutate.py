@@ -9,7 +9,6 @@ accept it (a number moved within plausible bounds, a field removed that has a de
 from __future__ import annotations
 
 import copy
-import math
 import random
 
 import yaml

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld, lens_poses
+from twin.analytic import AnalyticBoxWorld
 from twin.calib import load_rig
 from twin.control import ControlConfig
 from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
@@ -21,8 +21,7 @@ def world():
     T_des = make_pose(t=[0.3, 0.2, 1.3])
 
     def acq(T):
-        lens = box.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
-        return [a.image for a in lens], [a.range_m for a in lens]
+        return box.acquire(rig, T)
 
     return rig, acq, T_des
 

@@ -30,7 +30,7 @@ def main(argv=None) -> None:
     import cv2
 
     import twin.methods as tm
-    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.analytic import AnalyticBoxWorld
     from twin.apps.bench import bench_methods
     from twin.calib import load_rig
     from twin.control import ControlConfig
@@ -50,8 +50,7 @@ def main(argv=None) -> None:
     T_des = make_pose(t=[0.3, 0.2, 1.3])
 
     def acq(T):
-        lens = world.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
-        return [x.image for x in lens], [x.range_m for x in lens]
+        return world.acquire(rig, T)
 
     im_d, r_d = acq(T_des)
     if a.run:

@@ -72,6 +72,12 @@ class AnalyticBoxWorld:
         """Both lenses' images (the DH acquisition of eq. 2)."""
         return [self.render_lens(c, T) for c, T in zip(cameras, T_world_lenses)]
 
+    def acquire(self, rig, T_world_rig: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The DH acquisition of a rig (``twin.calib`` rig: cameras, T_flange_camera) at a rig
+        pose: ([image_c1, image_c2], [range_c1, range_c2])."""
+        lens = self.render(rig.cameras, lens_poses(T_world_rig, rig.T_flange_camera))
+        return [x.image for x in lens], [x.range_m for x in lens]
+
     def contains(self, p_world, clearance: float = 0.0) -> bool:
         p = np.asarray(p_world, dtype=float)
         return bool(np.all(p > self.lo + clearance) and np.all(p < self.hi - clearance))

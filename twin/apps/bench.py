@@ -49,7 +49,7 @@ def bench_methods(width: int = 200, repeats: int = 120) -> dict:
     acquisition 0.09 m / 3 deg from the desired pose; dhpgm at every lambda_g level of its
     schedule. Each with its ratio to dhpvs's."""
     import twin.methods as tm
-    from twin.analytic import AnalyticBoxWorld, lens_poses
+    from twin.analytic import AnalyticBoxWorld
     from twin.calib import load_rig
     from twin.control import ControlConfig
     from twin.geometry import make_pose, pose_from_tu
@@ -60,12 +60,8 @@ def bench_methods(width: int = 200, repeats: int = 120) -> dict:
     world = AnalyticBoxWorld(seed=1)
     T_world_desired = make_pose(t=[0.3, 0.2, 1.3])
 
-    def acquire(T_world_rig):
-        lens = world.render(rig.cameras, lens_poses(T_world_rig, rig.T_flange_camera))
-        return [x.image for x in lens], [x.range_m for x in lens]
-
-    im_star, r_star = acquire(T_world_desired)
-    im, r = acquire(T_world_desired @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))
+    im_star, r_star = world.acquire(rig, T_world_desired)
+    im, r = world.acquire(rig, T_world_desired @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))
     cases = []
     for name in tm.names():
         if name == "dhpgm":

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld, lens_poses
+from twin.analytic import AnalyticBoxWorld
 from twin.calib import load_rig
 from twin.control import ControlConfig, DegenerateInteraction, PhotometricServo, normal_equations
 from twin.geometry import make_pose, pose_from_tu, se3_exp
@@ -25,8 +25,7 @@ def world():
     T = make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3])
 
     def acq(T_world_rig):
-        lens = box.render(rig.cameras, lens_poses(T_world_rig, rig.T_flange_camera))
-        return [a.image for a in lens], [a.range_m for a in lens]
+        return box.acquire(rig, T_world_rig)
 
     return rig, acq, T
 

@@ -52,8 +52,7 @@ def world():
     T = make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3])
 
     def acq(T_world_rig):
-        lens = box.render(rig.cameras, lens_poses(T_world_rig, rig.T_flange_camera))
-        return [a.image for a in lens], [a.range_m for a in lens]
+        return box.acquire(rig, T_world_rig)
 
     fd = []
     for k in range(6):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld, lens_poses
+from twin.analytic import AnalyticBoxWorld
 from twin.calib import load_rig
 from twin.control import ControlConfig
 from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
@@ -55,7 +55,7 @@ def world():
     T_des = make_pose(t=[0.3, 0.2, 1.3])
 
     def acq(T):
-        return [a.image for a in box.render(rig.cameras, lens_poses(T, rig.T_flange_camera))]
+        return box.acquire(rig, T)[0]
 
     return rig, acq, T_des
 

@@ -23,6 +23,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from tests.test_campaign import n_rows
 from twin.apps.ensemble import expand_replay, experiment_seed, replay_ensemble
 from twin.apps.ensemble_report import build_report, load_cells, outcome_class
 from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
@@ -65,16 +66,6 @@ def rows(out) -> dict:
         got = c.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE status = 'done' ORDER BY seq").fetchall()
     return {r[0]: r for r in got}
 
-
-def n_rows(out) -> int:
-    db = Path(out) / "results.sqlite"
-    if not db.exists():
-        return 0
-    try:
-        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
-            return c.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
-    except sqlite3.OperationalError:
-        return 0
 
 
 @pytest.fixture(scope="module")

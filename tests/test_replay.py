@@ -59,3 +59,13 @@ def test_renderer_gl_unavailable_is_a_one_line_error(tmp_path, monkeypatch):
     assert "Traceback" not in res.output
     res = runner.invoke(cli, ["snapshot", "--renderer", "gl", "--width", "48", "--out", str(tmp_path / "s.png")])
     assert res.exit_code == 2 and "needs moderngl" in res.output
+
+
+def test_flags_map_to_run_file_fields():
+    from twin.apps.replay import flag_changes
+
+    assert flag_changes() == {}
+    assert flag_changes(width=64, preset="ideal", self_mask=False) == {
+        "camera.width": 64, "sensor": {"preset": "ideal"}, "feature.self_mask": False}
+    spec = load_run(runs_dir() / "real" / "exp1.yaml").with_fields(flag_changes(self_mask=False))
+    assert spec.feature.self_mask is False

@@ -89,6 +89,8 @@ def cli():
 @click.option("--renderer", type=click.Choice(RENDERERS), default=None,
               help="tiny: PyBullet's TinyRenderer (default); gl: the same world drawn with OpenGL, ~3x faster, "
                    "the same images but at a few edge pixels (needs pip install 'twin[gl]' and EGL)")
+@click.option("--self-mask/--no-self-mask", "self_mask", default=None,
+              help="leave the arm's own links out of s and L, or use every pixel as the paper's code (default: the run file's)")
 @click.option("--ensemble", "ensemble_k", type=click.IntRange(1, 4096), default=None, metavar="K",
               help="K samples of every run file's uncertain: section per (experiment, method) cell, into DIR/results.sqlite "
                    "(docs/ensembles.md)")
@@ -98,8 +100,8 @@ def cli():
               help="--ensemble: run on a Ray cluster ('auto': the running one; 'local': start one here)")
 @click.option("--resume", is_flag=True, help="--ensemble: continue DIR, skipping its finished runs")
 @click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
-def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer, ensemble_k, workers,
-           ray_address, resume, record):
+def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer, self_mask, ensemble_k,
+           workers, ray_address, resume, record):
     """Replay real experiment WHICH (1..6, a list such as 1,5,6, 'all' or a run-file PATH) and print paper vs twin."""
     from twin.apps.replay import replay_main
 
@@ -117,12 +119,12 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
             from twin.apps.ensemble import ensemble_main
 
             code = ensemble_main(which, method, width, max_iter, out, preset, seed or 0, renderer, ensemble_k, workers,
-                                 ray_address, resume, record)
+                                 ray_address, resume, record, self_mask=self_mask)
             if code:
                 sys.exit(code)
             return
         replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record, preset=preset,
-                    render_workers=int(render_workers), seed=seed, renderer=renderer)
+                    render_workers=int(render_workers), seed=seed, renderer=renderer, self_mask=self_mask)
     except input_errors() as exc:
         fail(str(exc))
 

@@ -44,6 +44,10 @@ uncertain:   # what the paper does not give; `twin replay 1 --ensemble K` sample
   sensor.lens_gain.1: {uniform: [0.92, 1.04]}
   # Sensor-noise realisation: a nuisance, one seed per sample.
   seed: seed
+  # The arm in its own images: the twin draws the arm untextured, Lambertian white and grey (robots/a0509); the
+  # real one's look (paint sheen, highlights, cables) is not measured. Left out of s and L (feature.self_mask, the default) its
+  # pixels cannot pull the law; counted, as the paper's code counts every pixel, they do as the twin draws them.
+  feature.self_mask: {choice: [true, false]}
   # Surface detail of the scene: texture_scale (metres per texture cycle, x tile_m) and texture_detail
   # (0 today's low-frequency spectra, 1 texture version 1's natural-image spectra) span both texture versions
   # the scenes have had (today: 4 and 0; version 1: 1 and 1; docs/results.md, "Scene content"). Detail takes

@@ -99,11 +99,11 @@ def replay_ensemble(specs: list[RunSpec], k: int, out, *, seed: int = 0, method:
 
 
 def ensemble_main(which, method, width, max_iter, out, preset, seed, renderer, k, workers, ray, resume, record,
-                  progress=None) -> int | None:
+                  progress=None, self_mask=None) -> int | None:
     """`twin replay WHICH --ensemble K ...`: run, report, and the exit code (None: 0)."""
     from twin.apps.replay import flag_changes
 
-    specs = load_specs(which, flag_changes(width, max_iter, preset, renderer=renderer))  # --seed: the ensemble's
+    specs = load_specs(which, flag_changes(width, max_iter, preset, renderer=renderer, self_mask=self_mask))  # --seed: the ensemble's
     out = Path(out) if out is not None else Path("out") / "ensemble" / "replay"
     try:
         rep = replay_ensemble(specs, k, out, seed=seed, method=method, workers=workers, ray=ray, resume=resume,

@@ -96,18 +96,19 @@ def _run_all(specs_methods, out, record, render_workers=0):
     return summaries
 
 
-def flag_changes(width=None, max_iter=None, preset=None, seed=None, renderer=None) -> dict:
+def flag_changes(width=None, max_iter=None, preset=None, seed=None, renderer=None, self_mask=None) -> dict:
     """The run-file field changes of the replay flags that were given (``RunSpec.with_fields``);
     ``--preset`` replaces the run file's sensor section."""
     changes = {"camera.width": width, "loop.max_iterations": max_iter,
-               "sensor": None if preset is None else {"preset": preset}, "seed": seed, "render.renderer": renderer}
+               "sensor": None if preset is None else {"preset": preset}, "seed": seed, "render.renderer": renderer,
+               "feature.self_mask": self_mask}
     return {k: v for k, v in changes.items() if v is not None}
 
 
 def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None,
-                renderer=None):
+                renderer=None, self_mask=None):
     specs = [load_run(p) for p in resolve_runs(which)]
-    changes = flag_changes(width, max_iter, preset, seed, renderer)
+    changes = flag_changes(width, max_iter, preset, seed, renderer, self_mask)
     todo = []
     for spec in specs:
         spec = spec.with_fields(changes) if changes else spec

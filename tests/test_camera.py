@@ -58,7 +58,7 @@ def test_project_unproject_round_trip_whole_image():
 
 
 def test_projection_matches_independent_radial_formula(rng):
-    """r = alpha sin(theta) / (cos(theta) + xi) (facts/insta360-one-x2.md), in polar form."""
+    """r = alpha sin(theta) / (cos(theta) + xi) (the fisheye form of the UCM, twin/camera.py), in polar form."""
     cam = UnifiedCamera(**ONE_X2)
     d = directions(rng, 2000, 100)
     th = np.arccos(d[:, 2])

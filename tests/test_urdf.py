@@ -19,7 +19,8 @@ REPO = Path(__file__).resolve().parent.parent
 URDF = REPO / "robots" / "a0509" / "a0509.urdf"
 CALIB = REPO / "calib" / "insta360_one_x2.yaml"
 
-# facts/a0509.md sec. 1 and 2 (typed in again here: an independent copy)
+# Doosan's published joint limits and link data (robots/a0509/README.md, sources R1, R2, C1), typed in
+# again here: an independent copy of what the URDF was written from
 FACT_LIMITS = [6.2832, 6.2832, 2.7925, 6.2832, 6.2832, 6.2832]
 FACT_VEL = [3.1416, 3.1416, 3.1416, 6.2832, 6.2832, 6.2832]
 FACT_EFFORT = [194, 194, 163, 50, 50, 50]

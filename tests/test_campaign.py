@@ -340,3 +340,15 @@ def test_ray_local_instance_gives_the_same_results(reference, tmp_path):
         ray.shutdown()
     assert (rep.backend, rep.n_done_now) == ("ray", N_RUNS)
     assert metric_rows(tmp_path / "ray") == metric_rows(out_ref)
+
+
+def test_ordering_is_dhpvs_against_the_two_hpvs_only():
+    from twin.apps.table import ordering
+
+    methods = ("dhpvs", "hpvs-c1", "hpvs-c2", "dhpgm")
+    vals = {("dhpvs", "d1"): {"cs_pct": 80, "tl_m": 1.0, "ta_m2": 0.1, "cn": 2.0},
+            ("hpvs-c1", "d1"): {"cs_pct": 70, "tl_m": 2.0, "ta_m2": 0.2, "cn": 5.0},
+            ("hpvs-c2", "d1"): {"cs_pct": 60, "tl_m": 2.0, "ta_m2": 0.2, "cn": 5.0},
+            ("dhpgm", "d1"): {"cs_pct": 90, "tl_m": 0.5, "ta_m2": 0.05, "cn": 1.5}}   # better than DHPVS everywhere
+    got = ordering(vals, methods, ("d1",))
+    assert all(got[(k, "d1")] is True for k in ("cs_pct", "tl_m", "ta_m2", "cn"))

@@ -70,10 +70,15 @@ def _fmt(v, nd):
     return "–" if v is None else f"{v:.{nd}f}"
 
 
+#: the paper's baselines: the ordering check is DHPVS against these (methods beyond the paper are
+#: compared in the table, not in the paper's ordering).
+BASELINES = ("hpvs-c1", "hpvs-c2")
+
+
 def ordering(values: dict, methods, difficulties) -> dict:
-    """{(metric, d): True/False/None}: is DHPVS better than every other method (CS: >=, others: <)?"""
+    """{(metric, d): True/False/None}: is DHPVS better than both HPVS of the campaign (CS: >=, others: <)?"""
     res = {}
-    others = [m for m in methods if m != "dhpvs"]
+    others = [m for m in methods if m in BASELINES]
     for key, *_ in METRICS:
         for d in difficulties:
             dv = (values.get(("dhpvs", d)) or {}).get(key)
@@ -127,7 +132,7 @@ def ordering_markdown(ord_all, ord_cs, ord_paper, values_all, values_paper, meth
 
     def tie(values, key, d):  # DHPVS level with the best other method
         dv = (values.get(("dhpvs", d)) or {}).get(key)
-        ov = [(values.get((m, d)) or {}).get(key) for m in methods if m != "dhpvs"]
+        ov = [(values.get((m, d)) or {}).get(key) for m in methods if m in BASELINES]
         return key == "cs_pct" and dv is not None and ov and None not in ov and dv == max(ov)
 
     for key, lab, _, _ in METRICS:

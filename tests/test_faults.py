@@ -154,3 +154,41 @@ def test_resume_redoes_rows_that_are_not_whole(tmp_path):
     assert rep.n_done_before == 1 and rep.n_done_now == 2
     with CampaignStore.open_read(out) as store:
         assert store.invalid_rows() == [] and store.count("done") == 3
+
+
+def test_a_failing_sink_does_not_stop_the_others_from_closing(tmp_path):
+    from twin import api
+
+    class Boom:
+        def on_start(self, info):
+            pass
+
+        def on_step(self, record):
+            pass
+
+        def on_end(self, result):
+            raise RuntimeError("sink failed")
+
+    class After:
+        result = None
+
+        def on_start(self, info):
+            pass
+
+        def on_step(self, record):
+            pass
+
+        def on_end(self, result):
+            After.result = result
+
+    run = {"experiment": "sink-fault", "scene": {"name": "analytic"}, "plant": {"kind": "free"},
+           "displacement": {"t_m": [0.05, 0, 0], "thetau_deg": [0, 0, 2]}, "methods": ["dhpvs"],
+           "camera": {"width": 32}, "loop": {"max_iterations": 3}}
+    path = tmp_path / "run.yaml"
+    path.write_text(json.dumps(run))
+    with pytest.raises(RuntimeError, match="sink failed"):
+        api.run(str(path), out=tmp_path / "out", sinks=[Boom(), After()], record=True)
+    s = read_summary(tmp_path / "out")
+    assert s.outcome == "max_iterations" and s.iterations == 3 and After.result.iterations == 3
+    assert subprocess.run([RERUN, "rrd", "verify", str(tmp_path / "out" / "recording.rrd")],
+                          capture_output=True).returncode == 0

@@ -62,3 +62,15 @@ paper:                      # Table I as printed: CS (%), TL, TA, CN. TL reads a
     d1: {cs: 100, tl: 0.66, ta: 1.71, cn: 5.34}
     d2: {cs: 71, tl: 2.39, ta: 5.85, cn: 4.90}
     d3: {cs: 35, tl: 4.07, ta: 8.21, cn: 4.99}
+
+uncertain:   # what the paper does not give; `twin campaign runs/sim/table1-gl.yaml --ensemble K` samples it (docs/ensembles.md)
+  # Which 17 poses: the paper's were random too, and CS is a rate over 17 runs. Each sample draws its own
+  # pose set (desired poses and starts) from this seed with the protocol above.
+  campaign.seed: seed
+  # The paper's synthetic house is not published: its surface detail is unknown. texture_scale and
+  # texture_detail span both texture versions the twin's scenes have had (today: 4 and 0; version 1: 1 and 1,
+  # with which DHPVS converged in 0 of 17 d3 runs instead of 59 %, docs/table1.md). Detail takes 3 levels and
+  # the texture seed 4 values so that the texture cache serves repeated samples.
+  scene.params.texture_scale: {uniform: [1.0, 4.0]}
+  scene.params.texture_detail: {choice: [0.0, 0.5, 1.0]}
+  scene.seed: {choice: [0, 1, 2, 3]}

@@ -1,4 +1,4 @@
-"""Helpers shared by the bad-input tests."""
+"""Helpers shared by the tests: bad-input mutations, the analytic world for the method tests."""
 
 import copy
 
@@ -59,3 +59,14 @@ def rrd_chunks(path) -> list[dict]:
             elif header is not None and cells[0].startswith("row_"):
                 chunks[-1]["rows"].append(dict(zip(header, cells)))
     return chunks
+
+
+def analytic_world(width: int, seed: int, T_world_rig):
+    """(rig, acq, T_world_rig): the default rig at ``width`` px in the analytic room of ``seed``;
+    ``acq(T)`` is its acquisition at rig pose T, ([images], [ranges])."""
+    from twin.analytic import AnalyticBoxWorld
+    from twin.calib import load_rig
+
+    rig = load_rig(width=width)
+    box = AnalyticBoxWorld(seed=seed)
+    return rig, (lambda T: box.acquire(rig, T)), T_world_rig

@@ -23,7 +23,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from tests.test_campaign import n_rows
+from tests.test_campaign import _children, n_rows
 from twin.apps.ensemble import expand_replay, experiment_seed, replay_ensemble
 from twin.apps.ensemble_report import build_report, load_cells, outcome_class
 from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
@@ -126,18 +126,6 @@ def test_report_counts_and_intervals(reference):
 
 
 # ------------------------------------------------------------------------------ kill, resume, determinism
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                    out.append(int(d.name))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
-
-
 def _pool_workers(pid: int) -> list[int]:
     """The process-pool workers among ``pid``'s children (not multiprocessing's resource tracker)."""
     out = []
@@ -244,8 +232,7 @@ CAMPAIGN = {
 
 
 def test_campaign_ensemble_draws_a_pose_set_per_sample(tmp_path):
-    from twin.apps.campaign import expand
-    from twin.apps.campaign import campaign_ensemble, expand_campaign
+    from twin.apps.campaign import campaign_ensemble, expand, expand_campaign
     from twin.campaignfile import load_campaign
 
     cfg = write(tmp_path, CAMPAIGN, "c.yaml")

@@ -7,9 +7,13 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld
-from twin.calib import load_rig
-from twin.control import ControlConfig, DegenerateInteraction, PhotometricServo, normal_equations
+from tests.helpers import analytic_world
+from twin.control import (
+    ControlConfig,
+    DegenerateInteraction,
+    PhotometricServo,
+    normal_equations,
+)
 from twin.geometry import make_pose, pose_from_tu, se3_exp
 from twin.methods.base import check_method
 from twin.photometric import METHODS, DHFeature, FeatureConfig, lenses_of
@@ -20,14 +24,7 @@ BUILTINS = ("dhpvs", "hpvs-c1", "hpvs-c2", "dhpvs-robust", "dhpvs-depth", "dhpgm
 
 @pytest.fixture(scope="module")
 def world():
-    rig = load_rig(width=W)
-    box = AnalyticBoxWorld(seed=3)
-    T = make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3])
-
-    def acq(T_world_rig):
-        return box.acquire(rig, T_world_rig)
-
-    return rig, acq, T
+    return analytic_world(W, 3, make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3]))
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld
-from twin.calib import load_rig
+from tests.helpers import analytic_world
 from twin.control import ControlConfig
 from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
 from twin.photometric import DHFeature, FeatureConfig
@@ -16,14 +15,7 @@ W = 64
 
 @pytest.fixture(scope="module")
 def world():
-    rig = load_rig(width=W)
-    box = AnalyticBoxWorld(seed=1)
-    T_des = make_pose(t=[0.3, 0.2, 1.3])
-
-    def acq(T):
-        return box.acquire(rig, T)
-
-    return rig, acq, T_des
+    return analytic_world(W, 1, make_pose(t=[0.3, 0.2, 1.3]))
 
 
 def build(rig, images, ranges, **control):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
+from tests.helpers import analytic_world
 from twin.analytic import AnalyticBoxWorld, lens_poses
 from twin.calib import load_rig
 from twin.control import ControlConfig
@@ -47,12 +48,7 @@ def test_levels_of_the_schedule():
 
 @pytest.fixture(scope="module")
 def world():
-    rig = load_rig(width=W)
-    box = AnalyticBoxWorld(seed=3)
-    T = make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3])
-
-    def acq(T_world_rig):
-        return box.acquire(rig, T_world_rig)
+    rig, acq, T = analytic_world(W, 3, make_pose(t=[0.4, -0.3, 1.2]) @ se3_exp([0, 0, 0, 0.1, -0.2, 0.3]))
 
     fd = []
     for k in range(6):

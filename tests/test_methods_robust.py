@@ -5,11 +5,10 @@ import numpy as np
 import pytest
 
 import twin.methods as tm
-from twin.analytic import AnalyticBoxWorld
-from twin.calib import load_rig
+from tests.helpers import analytic_world
 from twin.control import ControlConfig
 from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
-from twin.methods.robust import C_FACTOR, mad_scale, median, m_weights, row_scales
+from twin.methods.robust import C_FACTOR, m_weights, mad_scale, median, row_scales
 from twin.photometric import FeatureConfig
 
 W = 80
@@ -50,14 +49,8 @@ def test_mad_scale_and_floor():
 
 @pytest.fixture(scope="module")
 def world():
-    rig = load_rig(width=W)
-    box = AnalyticBoxWorld(seed=1)
-    T_des = make_pose(t=[0.3, 0.2, 1.3])
-
-    def acq(T):
-        return box.acquire(rig, T)[0]
-
-    return rig, acq, T_des
+    rig, acq, T_des = analytic_world(W, 1, make_pose(t=[0.3, 0.2, 1.3]))
+    return rig, (lambda T: acq(T)[0]), T_des
 
 
 def occlude(images, value=0.0, v0=20, u0=20, n=24):

@@ -30,11 +30,9 @@ def main(argv=None) -> None:
     import cv2
 
     import twin.methods as tm
-    from twin.analytic import AnalyticBoxWorld
-    from twin.apps.bench import bench_methods
-    from twin.calib import load_rig
+    from twin.apps.bench import analytic_setup, bench_methods
     from twin.control import ControlConfig
-    from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
+    from twin.geometry import pose_error, pose_from_tu, se3_exp
     from twin.photometric import FeatureConfig
 
     if a.cv2_threads is not None:
@@ -45,9 +43,7 @@ def main(argv=None) -> None:
     for label, row in out["by_method"].items():
         print(f"{label:28s} feature_L {row['feature_L_ms']:6.2f}  solve {row['solve_ms']:5.2f}  total {row['ms']:6.2f} ms"
               f"  x{row['ratio_to_dhpvs']:.2f}")
-    rig = load_rig(width=a.width)
-    world = AnalyticBoxWorld(seed=1)
-    T_des = make_pose(t=[0.3, 0.2, 1.3])
+    rig, world, T_des = analytic_setup(a.width)
 
     def acq(T):
         return world.acquire(rig, T)

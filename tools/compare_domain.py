@@ -54,16 +54,14 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
 
     import twin.methods as tm
-    from twin.analytic import AnalyticBoxWorld, lens_poses
-    from twin.calib import load_rig
+    from twin.analytic import lens_poses
+    from twin.apps.bench import analytic_setup
     from twin.control import ControlConfig, DegenerateInteraction
-    from twin.geometry import make_pose, pose_error, pose_from_tu, se3_exp
+    from twin.geometry import pose_error, pose_from_tu, se3_exp
     from twin.photometric import FeatureConfig
 
     specs = [(text, *parse_method(text)) for text in a.methods]
-    rig = load_rig(width=a.width)
-    world = AnalyticBoxWorld(seed=1)
-    T_des = make_pose(t=[0.3, 0.2, 1.3])
+    rig, world, T_des = analytic_setup(a.width)
 
     def acq(T):
         return world.acquire(rig, T)

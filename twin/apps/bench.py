@@ -42,6 +42,16 @@ def bench_control_law(widths=(200, 300, 400), n: int = 30) -> dict:
     return out
 
 
+def analytic_setup(width: int):
+    """(rig, world, T_world_desired): the method benchmarks' and studies' reference set-up -- the
+    default rig at ``width`` px in the analytic room of seed 1, desired pose at (0.3, 0.2, 1.3) m."""
+    from twin.analytic import AnalyticBoxWorld
+    from twin.calib import load_rig
+    from twin.geometry import make_pose
+
+    return load_rig(width=width), AnalyticBoxWorld(seed=1), make_pose(t=[0.3, 0.2, 1.3])
+
+
 def bench_methods(width: int = 200, repeats: int = 120) -> dict:
     """Control-law cost of every registered method at ``width``: step()'s ``feature_L`` +
     ``solve`` (pre-blur, s, e, L, weights, normal equations, solve), median ms over ``repeats``
@@ -49,16 +59,12 @@ def bench_methods(width: int = 200, repeats: int = 120) -> dict:
     acquisition 0.09 m / 3 deg from the desired pose; dhpgm at every lambda_g level of its
     schedule. Each with its ratio to dhpvs's."""
     import twin.methods as tm
-    from twin.analytic import AnalyticBoxWorld
-    from twin.calib import load_rig
     from twin.control import ControlConfig
-    from twin.geometry import make_pose, pose_from_tu
+    from twin.geometry import pose_from_tu
     from twin.methods.pgm import PGMOptions
     from twin.photometric import FeatureConfig
 
-    rig = load_rig(width=width)
-    world = AnalyticBoxWorld(seed=1)
-    T_world_desired = make_pose(t=[0.3, 0.2, 1.3])
+    rig, world, T_world_desired = analytic_setup(width)
 
     im_star, r_star = world.acquire(rig, T_world_desired)
     im, r = world.acquire(rig, T_world_desired @ pose_from_tu([0.06, -0.05, 0.05], [2.0, -1.5, 2.0]))

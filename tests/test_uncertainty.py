@@ -184,3 +184,10 @@ def test_correlation_ratio_and_permutation_p():
     p_sep = permutation_p(np.r_[np.ones(8), np.zeros(8)], [0] * 8 + [1] * 8, n_perm=500, seed=1)
     assert p_sep < 0.01 and p_sep == permutation_p(np.r_[np.ones(8), np.zeros(8)], [0] * 8 + [1] * 8, n_perm=500, seed=1)
     assert permutation_p(y, [0, 1, 0, 1, 0, 1, 0, 1], n_perm=200) == 1.0
+
+
+def test_a_prior_with_huge_integer_bounds_is_described_in_one_short_line():
+    from twin.uncertainty import parse_prior
+
+    text = parse_prior({"integer": [-10**300, 10**300]}, "uncertain.events.0.iteration").describe()
+    assert len(text) < 80 and "\n" not in text

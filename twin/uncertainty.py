@@ -139,7 +139,7 @@ class Prior:
         if k == "uniform":
             return f"uniform [{a[0]:g}, {a[1]:g}]"
         if k == "integer":
-            return f"integer {a[0]}..{a[1]}"
+            return f"integer {show(a[0], 24)}..{show(a[1], 24)}"
         if k == "normal":
             return f"normal {a[0]:g} ± {a[1]:g}" + (f", in [{a[2]:g}, {a[3]:g}]" if a[2] is not None else "")
         if k == "choice":

@@ -71,7 +71,8 @@ def structural(doc, rng: random.Random, big=(1000, 200_000)):
         return put(doc, p, bad), sure, f"poison {p!r} = {bad!r:.30}"
     if op == "scale" and isinstance(v, (int, float)) and not isinstance(v, bool):
         f = rng.choice([1e6, -1e6, 1e-9, 3.0, -1.0])
-        return put(doc, p, v * f), abs(v * f) > 1e6 and p[-1] != "seed", f"scale {p!r} x{f:g}"
+        seed = any(isinstance(k, str) and k.endswith("seed") for k in p)  # a seed (also a prior's choices of one)
+        return put(doc, p, v * f), abs(v * f) > 1e6 and not seed, f"scale {p!r} x{f:g}"
     if op == "delete":
         return delete(doc, p), False, f"delete {p!r}"
     if op == "unknown" and isinstance(get(doc, p[:-1]) if p[:-1] else doc, dict):

@@ -469,17 +469,10 @@ class SensorModel:
         _, arrays = self._inputs(images)
         return self._settle(self._linear(arrays))
 
-    def _finish(self, B, g: float, rngs, meter: bool = False) -> list[np.ndarray]:
+    def _finish(self, B, g: float, rngs) -> list[np.ndarray]:
         """Exposure g, noise and 8 bits on the linear images B (lens i drawing from ``rngs[i]``):
-        new float32 arrays. With ``meter``, also meters the exposed images (self._metered)."""
-        outs, m = [], 0.0
-        for i, b in enumerate(B):
-            y, share = self._finish_one(i, b, g, rngs[i], meter)
-            outs.append(y)
-            m += share
-        if meter:
-            self._metered = m
-        return outs
+        new float32 arrays."""
+        return [self._finish_one(i, b, g, rngs[i], meter=False)[0] for i, b in enumerate(B)]
 
     def _finish_one(self, i: int, b, g: float, rng, meter: bool) -> tuple[np.ndarray, float]:
         cfg = self.config

@@ -174,14 +174,14 @@ class LensServo:
     def terms(self, image, range_m=None, exclude=None, keep_e: bool = True) -> LensTerms:
         """The lens's H, g and cost at the current ``image`` (eqs. 7-19), leaving out the pixels
         ``exclude`` marks ((H, W) bool, grown by the filters' reach) when it is given."""
-        from twin.photometric import keep_images, preprocess
+        from twin.photometric import keep_image, preprocess
 
         t0 = time.perf_counter()
         pre = preprocess(image, self.feature_config.blur_sigma_px)
         e = self.lens.intensities(pre) - self.s_star
         keep = None
         if exclude is not None:
-            keep = keep_images([exclude], (0,), self.feature_config)[0].reshape(-1)[self.lens.flat_index]
+            keep = keep_image(exclude, self.feature_config).reshape(-1)[self.lens.flat_index]
         # 0/1 row weights: applied to the gradients while L is built (multiplying by 0 or 1 is
         # exact, so this is the weighted normal equations' sqrt(w) L bit for bit, without a pass)
         if self.L_at == "current":

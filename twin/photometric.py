@@ -101,10 +101,15 @@ def keep_images(exclude, used, config: FeatureConfig):
     is excluded."""
     if exclude is None or all(exclude[i] is None for i in used):
         return None
+    return [None if exclude[i] is None else keep_image(exclude[i], config) for i in used]
+
+
+def keep_image(exclude, config: FeatureConfig) -> np.ndarray:
+    """One lens's (H, W) float32 0/1 image of the pixels left in when ``exclude`` ((H, W) bool)
+    marks pixels to leave out, grown by ``config.exclusion_radius_px()``."""
     r = config.exclusion_radius_px()
     kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)  # the blur and the gradients reach a square
-    return [None if exclude[i] is None else 1.0 - cv2.dilate(np.asarray(exclude[i], np.uint8), kernel).astype(np.float32)
-            for i in used]
+    return 1.0 - cv2.dilate(np.asarray(exclude, np.uint8), kernel).astype(np.float32)
 
 
 class LensFeature:

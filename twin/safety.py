@@ -52,6 +52,7 @@ import numpy as np
 from twin.geometry import pose_from_quat
 from twin.records import VIOLATION_KINDS, Violation, cell_box_margin  # noqa: F401 - the records of this module
 from twin.validate import FieldError, boolean, choice, number, vector
+from twin.world.tiny_shapes import HULL_MARGIN_M
 
 #: Links checked for self-collision by default (the lens frames carry no collision shape).
 SELF_COLLISION_LINKS = ("base_link", "link_1", "link_2", "link_3", "link_4", "link_5", "link_6",
@@ -82,8 +83,8 @@ RIG_POINTS = ("rig_origin", "lens_c1", "lens_c2")
 
 
 #: PyBullet builds a URDF cylinder as the convex hull of an inscribed 32-gon prism with a 1 mm
-#: collision margin around it (measured: distances 1 mm below the nominal cylinder's).
-HULL_MARGIN_M = 0.001
+#: collision margin around it (measured: distances 1 mm below the nominal cylinder's):
+#: ``HULL_MARGIN_M``, the margin the gl renderer's hulls are built with.
 
 #: Slack (m) between an analytic bound and PyBullet's distance: a pair is queried once its bound is
 #: within its margin plus this gap. PyBullet's capsule distances agree with the bounds to ~1e-9 m

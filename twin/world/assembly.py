@@ -324,7 +324,7 @@ class ParallelDHRenderer:
         out = []
         for conn in self._conns:
             conn.send(("stats",))
-            out.append(conn.recv()[1])
+            out.append(self._receive(conn)[1])
         return out
 
     def close(self) -> None:

@@ -502,7 +502,6 @@ class GLTiles:
                 moving.append(((body, link), geos))
         self._moving = [key for key, _ in moving]
         blocks = [static] + [geos for _, geos in moving]
-        self._n_parts = len(blocks)
         self._draws = []  # ([(vao, program) without, with range, with range and mask], first part, parts)
         for lo in range(0, len(blocks), MAX_PARTS):
             chunk = blocks[lo : lo + MAX_PARTS]
@@ -711,4 +710,5 @@ class GLTiles:
             _CURRENT[0].ctx.__enter__()
 
     def __del__(self):
-        self.close()
+        if _CURRENT is not None:  # at interpreter exit the module's globals may be gone already
+            self.close()

@@ -37,7 +37,7 @@ import pybullet as p
 import yaml
 from scipy.spatial.transform import Rotation
 
-from twin.geometry import invert, pose_from_quat
+from twin.geometry import invert, make_pose, pose_from_quat
 
 ARM_JOINT_NAMES = ("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")
 FLANGE_LINK = "link_6"
@@ -445,8 +445,6 @@ class A0509:
         """The URDF's collision elements per link: ``(kind, size, T_link_shape)`` with kind ``box``
         (size: full extents), ``cylinder`` / ``capsule`` (radius, length; axis z of the shape
         frame), ``sphere`` (radius,) or ``mesh`` (size ()), in the URDF link frame."""
-        rpy_pose = lambda o: np.block([[Rotation.from_euler("xyz", o[1]).as_matrix(), np.reshape(o[0], (3, 1))],
-                                       [np.zeros((1, 3)), np.ones((1, 1))]])
         out: dict[str, list] = {nm: [] for nm in self._link_names}
         for link in ET.parse(self._urdf_path).getroot().iter("link"):
             for col in link.findall("collision"):
@@ -462,13 +460,12 @@ class A0509:
                     size = (float(g.get("radius")),)
                 else:
                     size = ()
-                out.setdefault(link.get("name"), []).append((g.tag, size, rpy_pose((xyz, rpy))))
+                out.setdefault(link.get("name"), []).append((g.tag, size, make_pose(Rotation.from_euler("xyz", rpy), xyz)))
         return out
 
     def other_body_poses(self, body_ids) -> list[tuple]:
         """[(position, quaternion xyzw)] of other bodies' bases (raw tuples, as other_body_pose)."""
-        cid = self._cid
-        return [p.getBasePositionAndOrientation(b, physicsClientId=cid) for b in body_ids]
+        return [self.other_body_pose(b) for b in body_ids]
 
     def other_body_boxes(self, body_id: int) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """The collision boxes of another single-link body: [(half extents, T_basecom_box)] in the

@@ -64,7 +64,7 @@ _CUBE_INDICES = np.array([0, 1, 2, 0, 2, 3, 6, 5, 4, 7, 6, 4, 10, 9, 8, 11, 10, 
                           18, 17, 16, 19, 18, 16, 20, 21, 22, 20, 22, 23])
 
 _RING_STEPS = 32        # TinyRenderer's cylinder / capsule rings
-_HULL_MARGIN = 0.001    # the convex hull shape's collision margin (m)
+HULL_MARGIN_M = 0.001   # the convex hull shape's collision margin (m): PyBullet keeps 1 mm around a hull
 _NORMAL_EPSILON = 0.001  # HullLibrary's duplicate-vertex tolerance, relative to the extent per axis
 
 #: The plane's half size (m) and UV range; its checker texture size and colour.
@@ -151,7 +151,7 @@ def cylinder(radius: float, length: float, capsule: bool = False):
     pts = np.asarray(pts)
     d = UNIT_SPHERE_POINTS
     dots = pts[:, 0][:, None] * d[:, 0] + pts[:, 1][:, None] * d[:, 1] + pts[:, 2][:, None] * d[:, 2]
-    support = pts[np.argmax(dots, axis=0)] + _HULL_MARGIN * _unit(d)  # first maximum, as btVector3::maxDot
+    support = pts[np.argmax(dots, axis=0)] + HULL_MARGIN_M * _unit(d)  # first maximum, as btVector3::maxDot
     return _hull_mesh(support)
 
 

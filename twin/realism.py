@@ -386,13 +386,14 @@ class SensorModel:
     def _inputs(self, images) -> tuple[list, list]:
         if len(images) != len(self.cameras):
             raise ValueError(f"images: expected {len(self.cameras)} lens images, got {len(images)}")
-        arrays = []
-        for i, im in enumerate(images):
-            a = np.asarray(getattr(im, "image", im), dtype=np.float32)
-            if a.shape != self.shapes[i]:
-                raise ValueError(f"images[{i}]: expected shape {self.shapes[i]}, got {a.shape}")
-            arrays.append(a)
-        return list(images), arrays
+        return list(images), [self._input_one(i, im) for i, im in enumerate(images)]
+
+    def _input_one(self, i: int, image) -> np.ndarray:
+        """Lens i's image (a LensImage or an array) as float32, checked against its shape."""
+        a = np.asarray(getattr(image, "image", image), dtype=np.float32)
+        if a.shape != self.shapes[i]:
+            raise ValueError(f"images[{i}]: expected shape {self.shapes[i]}, got {a.shape}")
+        return a
 
     @staticmethod
     def _outputs(originals, outs):
@@ -561,9 +562,7 @@ class SensorModel:
 
     def lens_linear(self, i: int, image) -> np.ndarray:
         """B_i of lens i's ideal image (a work buffer, valid until the lens's next call)."""
-        a = np.asarray(getattr(image, "image", image), dtype=np.float32)
-        if a.shape != self.shapes[i]:
-            raise ValueError(f"images[{i}]: expected shape {self.shapes[i]}, got {a.shape}")
+        a = self._input_one(i, image)
         if self.config.is_ideal:
             return a
         return self._linear_one(i, a)

@@ -727,7 +727,7 @@ class SafetyMonitor:
         # workspace: singularity, then cell box and heights (skipped on a substep while the rig
         # points cannot have reached a bound since the last exact evaluation)
         J = r.jacobian(q)
-        w = float(abs(np.linalg.det(J)))          # robot.manipulability(q), from the Jacobian kept below
+        w = r.manipulability(q, J=J)              # the Jacobian is kept below for the next frame's DLS
         mg["manipulability"] = w
         if w < cfg.manipulability_min:
             found.append(("workspace", {"bound": "manipulability", "value": w, "limit": cfg.manipulability_min,

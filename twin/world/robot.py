@@ -345,12 +345,13 @@ class A0509:
         R = self._R_world_base
         return np.vstack([R @ J[:3], R @ J[3:]])
 
-    def manipulability(self, q=None) -> float:
-        """Yoshikawa manipulability sqrt(det(J J^T)) of the world-frame flange Jacobian (m^3).
+    def manipulability(self, q=None, J=None) -> float:
+        """Yoshikawa manipulability sqrt(det(J J^T)) of the world-frame flange Jacobian (m^3);
+        ``J``: that Jacobian at q when the caller has it already.
 
         J is square (6 joints), so this is |det J|, computed that way.
         """
-        return float(abs(np.linalg.det(self.jacobian(q))))
+        return float(abs(np.linalg.det(self.jacobian(q) if J is None else J)))
 
     def inverse_kinematics(self, T_world_flange_target, q_seed, rest_q=None, use_limits: bool = True,
                            max_iterations: int = 1000, residual_threshold: float = 1e-7) -> np.ndarray:

@@ -40,6 +40,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from twin.apps.table import BASELINES, LABELS
 from twin.rundir import write_text
 from twin.uncertainty import Unknowns, correlation_ratio, parse_unknowns, permutation_p, wilson
 
@@ -49,7 +50,6 @@ PAPER_GROUP = {"converged": "converged", "violation": "violation", "local_minimu
 GROUP_OF = {"converged": "converged", "violation": "violation", "local_minimum": "failed", "max_iterations": "failed",
             "degenerate": "failed"}
 GROUPS = ("converged", "violation", "failed")
-LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS_c1", "hpvs-c2": "HPVS_c2"}
 N_PERM = 2000
 MAX_BINS = 4
 COLORS = {"converged": "tab:green", "violation": "tab:red", "local_minimum": "tab:orange",
@@ -373,7 +373,7 @@ def table1(cells: list[Cell], methods, difficulties) -> str:
     lines.append("")
     for d in difficulties:
         dh = by.get(("dhpvs", d))
-        others = [by.get((m, d)) for m in methods if m != "dhpvs"]
+        others = [by.get((m, d)) for m in methods if m in BASELINES]
         if dh is None or not others or any(o is None for o in others):
             continue
         a = pose_set_cs(dh)

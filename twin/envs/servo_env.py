@@ -172,8 +172,9 @@ class DualFisheyeServoEnv(gymnasium.Env):
             obs["desired"] = _u8(self.cell.desired_images)
         return obs
 
-    def _info(self, cost, cond, violation, success, twist) -> dict:
-        err = PoseError.between(self.cell.plant.rig_pose(), self.cell.T_world_desired)
+    def _info(self, cost, cond, violation, success, twist, err=None) -> dict:
+        if err is None:
+            err = PoseError.between(self.cell.plant.rig_pose(), self.cell.T_world_desired)
         return {"pose_error": err.to_dict(), "violation": None if violation is None else violation.to_dict(),
                 "cond": cond, "cost": cost, "is_success": bool(success), "step": self._t,
                 "twist": np.array(twist, dtype=np.float64)}
@@ -203,7 +204,7 @@ class DualFisheyeServoEnv(gymnasium.Env):
         spec = cell.spec
         self._servo = methods.get("dhpvs").build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images,
                                                  spec.feature, spec.control)
-        self._s_star = self._servo.linearize(cell.desired_images).s.astype(np.float64)
+        self._s_star = self._servo.s_star.astype(np.float64)      # s*, as the servo holds it
         self._t = 0
         self._acq = cell.acquire(0)
         cost, cond = self._measure(self._acq)
@@ -226,7 +227,7 @@ class DualFisheyeServoEnv(gymnasium.Env):
             reward -= self.violation_penalty
         terminated = bool(success or violation is not None)
         truncated = bool(not terminated and self._t >= self.max_steps)
-        return self._obs(), float(reward), terminated, truncated, self._info(cost, cond, violation, success, v)
+        return self._obs(), float(reward), terminated, truncated, self._info(cost, cond, violation, success, v, err)
 
     def render(self):
         if self.render_mode != "rgb_array" or self._acq is None or self.cell is None:

@@ -244,18 +244,19 @@ class CampaignStore:
             os.close(fd)
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
         try:
-            theirs = store.meta().get("config_hash")
+            meta = store.meta()
             store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
         except sqlite3.DatabaseError as exc:
             store.close()
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc}); it is left as it is") from None
         try:
-            _check_format(path, store.meta())
+            _check_format(path, meta)
         except CampaignStoreError:
             store.close()
             raise
+        theirs = meta.get("config_hash")
         if theirs != config_hash:
-            src = store.meta().get("config_path", "?")
+            src = meta.get("config_path", "?")
             store.close()
             raise CampaignStoreError(
                 f"{path} was made by a different campaign configuration (its config hash {str(theirs)[:12]}… from "

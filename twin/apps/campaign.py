@@ -119,14 +119,14 @@ def free_space(spec: CampaignSpec, scene=None) -> _FreeSpace:
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
                           lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
-    if scene is not None:
-        return _FreeSpace(list(scene.free_boxes.values()) or [scene.free_box], scene.cell_box, scene.clearance)
-    from twin.world.assembly import open_world
+    world = None
+    if scene is None:
+        from twin.world.assembly import open_world
 
-    world = open_world(spec.scene, spec.scene_seed)
-    scene = world.scene
+        world = open_world(spec.scene, spec.scene_seed)
+        scene = world.scene
     boxes = list(scene.free_boxes.values()) or [scene.free_box]
-    return _FreeSpace(boxes, scene.cell_box, scene.clearance, world.close)
+    return _FreeSpace(boxes, scene.cell_box, scene.clearance, (lambda: None) if world is None else world.close)
 
 
 def sample_poses(spec: CampaignSpec, space: _FreeSpace):

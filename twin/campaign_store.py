@@ -243,17 +243,7 @@ class CampaignStore:
         except sqlite3.DatabaseError as exc:
             os.close(fd)
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
-        try:
-            meta = store.meta()
-            store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
-        except sqlite3.DatabaseError as exc:
-            store.close()
-            raise CampaignStoreError(f"{path}: not a campaign results database ({exc}); it is left as it is") from None
-        try:
-            _check_format(path, meta)
-        except CampaignStoreError:
-            store.close()
-            raise
+        meta = store._checked_meta("; it is left as it is")
         theirs = meta.get("config_hash")
         if theirs != config_hash:
             src = meta.get("config_path", "?")
@@ -282,18 +272,24 @@ class CampaignStore:
             raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
         conn.row_factory = sqlite3.Row
         store = cls(path, conn)
-        try:
-            meta = store.meta()
-            store.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
-        except sqlite3.DatabaseError as exc:
-            store.close()
-            raise CampaignStoreError(f"{path}: not a campaign results database ({exc})") from None
-        try:
-            _check_format(path, meta)
-        except CampaignStoreError:
-            store.close()
-            raise
+        store._checked_meta()
         return store
+
+    def _checked_meta(self, refused_suffix: str = "") -> dict:
+        """The store's meta, once the file has shown it is a campaign store of a readable format;
+        else the store is closed and the error names the file (``refused_suffix`` appended)."""
+        try:
+            meta = self.meta()
+            self.conn.execute("SELECT run_id, status, summary_json FROM runs LIMIT 1").fetchall()
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise CampaignStoreError(f"{self.path}: not a campaign results database ({exc}){refused_suffix}") from None
+        try:
+            _check_format(self.path, meta)
+        except CampaignStoreError:
+            self.close()
+            raise
+        return meta
 
     def close(self) -> None:
         self.conn.close()

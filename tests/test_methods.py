@@ -182,7 +182,7 @@ def test_row_scale_hook_of_the_feature(world):
 # --- protocol sweep over every registered method ---------------------------------------------------
 
 
-@pytest.mark.parametrize("name", BUILTINS)
+@pytest.mark.parametrize("name", BUILTINS + ("dhpvs-authors",))
 def test_protocol_step_and_sign(world, name):
     """step(): a finite rig twist, timings, e = linearize().s - s*, cost = ||e||^2; moving along
     a fraction of v_rig lowers the cost (sign convention of eq. 10)."""

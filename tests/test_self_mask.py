@@ -55,7 +55,7 @@ def test_both_renderers_mark_the_same_pixels():
         assert a.sum() > 1000 and (a != b).sum() <= 0.002 * a.sum() + 2
 
 
-@pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm"])
+@pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm", "dhpvs-authors"])
 def test_excluded_pixels_do_not_touch_the_twist(name):
     """Whatever the images hold inside the excluded region, every method's twist is the same."""
     rig = load_rig(width=80)

@@ -1,7 +1,8 @@
 """Servo methods as a registry: ``get(name).build(...)`` gives a servo with ``step(images, ranges)``.
 
 Built-ins: dhpvs, hpvs-c1, hpvs-c2 (the paper, bit-identical to PhotometricServo), dhpvs-robust
-(M-estimator IRLS), dhpvs-depth (true range in L), dhpgm (photometric Gaussian mixtures). Other
+(M-estimator IRLS), dhpvs-depth (true range in L), dhpgm (photometric Gaussian mixtures),
+dhpvs-authors (as the paper's public code computes it). Other
 packages add methods through the entry-point group ``twin.methods`` (name = method name, value =
 a Method object or a class whose no-argument instance is one), discovered on the first lookup of
 a name that is not built in, or by :func:`names`. A plug-in that fails to load or to pass
@@ -107,9 +108,9 @@ def plugin_errors() -> dict[str, str]:
 
 def _register_builtins() -> None:
     global _BUILTIN
-    from twin.methods import depth, paper, pgm, robust
+    from twin.methods import authors, depth, paper, pgm, robust
 
-    for m in (*paper.BUILTINS, *robust.BUILTINS, *depth.BUILTINS, *pgm.BUILTINS):
+    for m in (*paper.BUILTINS, *robust.BUILTINS, *depth.BUILTINS, *pgm.BUILTINS, *authors.BUILTINS):
         register(m)
     _BUILTIN = tuple(_REGISTRY)
 

@@ -105,7 +105,81 @@ def scene_params(name: str, **overrides) -> dict:
         where = f"{path}" + (" (with the run's overrides)" if overrides else "")
         raise located(SceneError, where, exc.field, exc.detail) from None
     doc["name"] = name
-    return doc
+    return expand_room(doc)
+
+
+def expand_room(p: dict) -> dict:
+    """Scene parameters with ``room_scale`` and ``wall_panels`` turned into plain geometry (a copy).
+
+    ``room_scale`` s (default 1, the scene file's room): the shell's horizontal extent scales by s
+    about its centre, so the scene's depth range grows or shrinks. An object whose footprint lies
+    within :data:`WALL_ANCHOR_M` of a wall keeps its distance to that wall (it moves with it, in x
+    and y separately); other objects and the wall items' positions along their walls scale about
+    the centre; the robot mount, the free boxes, the people and the lights stay; a cell box is
+    clipped to the new shell (5 cm inside).
+
+    ``wall_panels`` {count, contrast, size_m, seed} (default none): large low-frequency structures,
+    ``count`` flat panels on the shell walls (wall chosen with probability proportional to its
+    length, sides uniform in ``size_m``, position uniform on the wall, from
+    ``numpy.random.Generator(PCG64(seed))``), each the wall texture brightened or darkened by
+    ``contrast`` (gain 1 +- contrast, the sign drawn), 2 mm deep and behind every other wall item.
+    """
+    p = copy.deepcopy(p)
+    s = float(p.get("room_scale", 1.0))
+    sh = p["shell"]
+    lo, hi = np.asarray(sh["min_m"], float), np.asarray(sh["max_m"], float)
+    if s != 1.0:
+        c = 0.5 * (lo + hi)
+        lo2, hi2 = lo.copy(), hi.copy()
+        lo2[:2], hi2[:2] = c[:2] + s * (lo[:2] - c[:2]), c[:2] + s * (hi[:2] - c[:2])
+        for o in p.get("objects", []) or []:
+            sx, sy = float(o["size_m"][0]), float(o["size_m"][1])
+            yaw = np.radians(float(o.get("yaw_deg", 0.0)))
+            half = (abs(np.cos(yaw)) * sx / 2 + abs(np.sin(yaw)) * sy / 2,
+                    abs(np.sin(yaw)) * sx / 2 + abs(np.cos(yaw)) * sy / 2)
+            pos = [float(v) for v in o["position_m"]]
+            for k in (0, 1):
+                if pos[k] - half[k] - lo[k] < WALL_ANCHOR_M:
+                    pos[k] += lo2[k] - lo[k]
+                elif hi[k] - pos[k] - half[k] < WALL_ANCHOR_M:
+                    pos[k] += hi2[k] - hi[k]
+                else:
+                    pos[k] = c[k] + s * (pos[k] - c[k])
+            o["position_m"] = pos
+        for it in p.get("wall_items", []) or []:
+            k = 0 if it["wall"] in ("north", "south") else 1
+            along, z = (float(v) for v in it["at_m"])
+            it["at_m"] = [float(c[k] + s * (along - c[k])), z]
+        sh["min_m"], sh["max_m"] = lo2.tolist(), hi2.tolist()
+        if p.get("cell_box"):
+            cb = p["cell_box"]
+            cb["min_m"] = np.maximum(np.asarray(cb["min_m"], float), lo2 + 0.05).tolist()
+            cb["max_m"] = np.minimum(np.asarray(cb["max_m"], float), hi2 - 0.05).tolist()
+        lo, hi = lo2, hi2
+    wp = p.get("wall_panels") or {}
+    n = int(wp.get("count", 0))
+    if n:
+        rng = np.random.Generator(np.random.PCG64(int(wp.get("seed", 0))))
+        a, b = (float(v) for v in wp.get("size_m", PANEL_SIZE_M))
+        contrast = float(wp.get("contrast", 0.3))
+        lengths = {"north": hi[0] - lo[0], "south": hi[0] - lo[0], "east": hi[1] - lo[1], "west": hi[1] - lo[1]}
+        walls = list(lengths)
+        prob = np.array([lengths[w] for w in walls]) / sum(lengths.values())
+        height = hi[2] - lo[2]
+        panels = []
+        for i in range(n):
+            wall = walls[int(rng.choice(len(walls), p=prob))]
+            k = 0 if wall in ("north", "south") else 1
+            w = min(float(rng.uniform(a, b)), lengths[wall] - 0.2)
+            h = min(float(rng.uniform(a, b)), height - 0.2)
+            along = float(rng.uniform(lo[k] + w / 2 + 0.1, hi[k] - w / 2 - 0.1))
+            z = float(rng.uniform(lo[2] + h / 2 + 0.1, hi[2] - h / 2 - 0.1))
+            gain = 1.0 + contrast * float(rng.choice([-1.0, 1.0]))
+            walls_tex = dict(sh["textures"]["walls"])
+            panels.append({"name": f"wall_panel_{i + 1}", "wall": wall, "at_m": [along, z], "size_m": [w, h],
+                           "depth_m": 0.002, "texture": dict(walls_tex, tile_m=max(w, h), gain=gain)})
+        p["wall_items"] = panels + list(p.get("wall_items", []) or [])
+    return p
 
 
 def check_overrides(name: str, overrides: dict) -> None:
@@ -151,12 +225,22 @@ MOUNT_TYPES = ("table", "pedestal", "desk", "workbench", "box")
 WALLS = ("north", "south", "east", "west")
 TOP_KEYS = ("format", "name", "description", "base", "floor_z", "max_cell_m", "texture_scale", "texture_detail", "shell",
             "robot_mount", "light", "light_schedule", "cell_box", "free_boxes", "wall_items", "inner_walls", "objects",
-            "people", "people_phase_seed")
+            "people", "people_phase_seed", "room_scale", "wall_panels")
 #: Scene fields a run file's ``scene.params`` may not set (what the scene is, not how it looks).
 FIXED_KEYS = ("format", "name", "base", "description")
 MAX_ITEMS = 500
 #: Scene coordinates stay within this distance of the origin (m).
 EXTENT_M = 1000.0
+#: ``room_scale``: the shell's horizontal size relative to the scene file's.
+ROOM_SCALE_RANGE = (0.8, 4.0)
+#: An object whose footprint comes within this distance (m) of a shell wall stands against it:
+#: a ``room_scale`` moves it with that wall (others move with the room, about its centre).
+WALL_ANCHOR_M = 0.75
+#: ``wall_panels``: at most this many; their side lengths (m) by default.
+MAX_PANELS = 50
+PANEL_SIZE_M = (1.0, 2.5)
+#: A texture's ``gain`` (brightness factor) range.
+TEXTURE_GAIN_RANGE = (0.1, 3.0)
 
 
 def _coords(v, fld, n):
@@ -170,7 +254,8 @@ def _sizes(v, fld, n):
 def _texture(t, fld, need_kind=False):
     from twin.world.textures import KINDS
 
-    keys(t, fld, ("kind",) if need_kind else (), ("tile_m", "variant", "size", "blur_px") + (() if need_kind else ("kind",)))
+    keys(t, fld, ("kind",) if need_kind else (), ("tile_m", "variant", "size", "blur_px", "gain")
+         + (() if need_kind else ("kind",)))
     if "kind" in t:
         choice(t["kind"], f"{fld}.kind", tuple(KINDS))
     if "tile_m" in t:
@@ -181,6 +266,9 @@ def _texture(t, fld, need_kind=False):
         number(t["size"], f"{fld}.size", lo=8, hi=2048, integer=True, unit="texels")
     if t.get("blur_px") is not None:
         number(t["blur_px"], f"{fld}.blur_px", lo=0.0, hi=64.0, unit="texels")
+    if "gain" in t:
+        number(t["gain"], f"{fld}.gain", lo=TEXTURE_GAIN_RANGE[0], hi=TEXTURE_GAIN_RANGE[1],
+               unit="times the texture's brightness")
 
 
 def _box(b, fld, named=False):
@@ -212,6 +300,18 @@ def validate_scene(p: dict) -> None:
            unit="0: today's surface spectra, 1: texture version 1's")
     if p.get("people_phase_seed") is not None:
         number(p["people_phase_seed"], "people_phase_seed", lo=0, hi=2**63 - 1, integer=True)
+    scale = number(p.get("room_scale", 1.0), "room_scale", lo=ROOM_SCALE_RANGE[0], hi=ROOM_SCALE_RANGE[1],
+                   unit="times the shell's horizontal size")
+    if scale != 1.0 and p.get("inner_walls"):
+        raise FieldError("room_scale", "1 for a scene with inner_walls (their openings would not scale)", scale)
+    if p.get("wall_panels") is not None:
+        wp = keys(p["wall_panels"], "wall_panels", (), ("count", "contrast", "size_m", "seed"))
+        number(wp.get("count", 0), "wall_panels.count", lo=0, hi=MAX_PANELS, integer=True)
+        number(wp.get("contrast", 0.3), "wall_panels.contrast", lo=0.0, hi=0.9, unit="relative brightness")
+        a, b = vector(wp.get("size_m", list(PANEL_SIZE_M)), "wall_panels.size_m", 2, lo=0.1, hi=20.0, unit="m")
+        if b < a:
+            raise FieldError("wall_panels.size_m", "[smallest, largest] with smallest <= largest", [a, b])
+        number(wp.get("seed", 0), "wall_panels.seed", lo=0, hi=2**63 - 1, integer=True)
     sh = keys(p["shell"], "shell", ("min_m", "max_m", "textures"), ("wall_thickness_m",))
     _box({"min_m": sh["min_m"], "max_m": sh["max_m"]}, "shell")
     number(sh.get("wall_thickness_m", 0.2), "shell.wall_thickness_m", lo=0.0, lo_open=True, hi=10.0, unit="m")

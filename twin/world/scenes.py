@@ -377,6 +377,8 @@ class Scene:
             "texture_version": TEXTURE_VERSION,
             "texture_scale": float(self.params.get("texture_scale", 1.0)),
             "texture_detail": float(self.params.get("texture_detail", 0.0)),
+            "room_scale": float(self.params.get("room_scale", 1.0)),
+            "wall_panels": self.params.get("wall_panels"),
             "T_world_base": None if self.T_world_base is None else self.T_world_base.tolist(),
             "floor_z": self.floor_z,
             "table_top_z": self.table_top_z,
@@ -416,9 +418,10 @@ class _Builder:
         variant = spec.get("variant", zlib.crc32(owner.encode()) % nvar)
         size = int(spec.get("size", 512))
         blur = spec.get("blur_px")
-        key = (kind, variant, size, blur)
+        gain = float(spec.get("gain", 1.0))
+        key = (kind, variant, size, blur, gain)
         if key not in self.textures:
-            path = texture_file(self._h("tex", kind, variant), kind, size, blur, self.texture_detail)
+            path = texture_file(self._h("tex", kind, variant), kind, size, blur, self.texture_detail, gain)
             self.textures[key] = p.loadTexture(str(path), physicsClientId=self.cid)
             register_texture(self.cid, self.textures[key], path)
         return self.textures[key], float(spec.get("tile_m", 1.0)) * self.texture_scale

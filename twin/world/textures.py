@@ -174,7 +174,7 @@ def _random_color(rng: np.random.Generator) -> np.ndarray:
 
 
 def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float | None = None,
-                 detail: float = 0.0) -> np.ndarray:
+                 detail: float = 0.0, gain: float = 1.0) -> np.ndarray:
     """A tileable natural-image-like texture.
 
     Args:
@@ -184,6 +184,7 @@ def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float 
             metal, glass, foliage, lamp, skin, dark).
         blur_px: Gaussian pre-blur in texels (default: the kind's ``blur_px``).
         detail: surface detail in [0, 1] (module docstring): 0 the kind's spectrum and blur.
+        gain: brightness factor on the whole texture (a scene's bright or dark wall panels).
 
     Returns:
         (size, size, 3) uint8 RGB array; row 0 is the top of the image (texture v = 0 in PyBullet
@@ -248,6 +249,8 @@ def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float 
         lum = lum + rng.uniform(0.4, 0.8) * np.exp(-0.5 * d2)
 
     img = rgb * (1.0 + lum[..., None])
+    if gain != 1.0:
+        img = img * float(gain)
     img = _periodic_blur(img, blur)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
@@ -260,28 +263,31 @@ def cache_dir() -> Path:
     return d
 
 
-def texture_key(seed: int, kind: str, size: int = 512, blur_px: float | None = None, detail: float = 0.0) -> str:
+def texture_key(seed: int, kind: str, size: int = 512, blur_px: float | None = None, detail: float = 0.0,
+                gain: float = 1.0) -> str:
     """Hash of the generator parameters and :data:`TEXTURE_VERSION` (the cache key; ``detail`` 0
-    keeps the keys textures had before it existed)."""
+    and ``gain`` 1 keep the keys textures had before they existed)."""
     params = {"v": TEXTURE_VERSION, "seed": int(seed), "kind": kind, "size": int(size),
               "blur_px": None if blur_px is None else float(blur_px), "kind_params": repr(KINDS.get(kind))}
     if detail:
         params["detail"] = float(detail)
+    if gain != 1.0:
+        params["gain"] = float(gain)
     return hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def texture_file(seed: int, kind: str = "wall", size: int = 512, blur_px: float | None = None,
-                 detail: float = 0.0) -> Path:
+                 detail: float = 0.0, gain: float = 1.0) -> Path:
     """Path of the cached PNG of :func:`make_texture` (generated on first use).
 
     Safe under concurrency: each writer writes a private temporary file in the cache directory and
     renames it into place atomically; identical contents make the race harmless.
     """
     d = cache_dir()
-    path = d / f"{kind}-s{int(seed)}-{int(size)}-{texture_key(seed, kind, size, blur_px, detail)}.png"
+    path = d / f"{kind}-s{int(seed)}-{int(size)}-{texture_key(seed, kind, size, blur_px, detail, gain)}.png"
     if path.exists():
         return path
-    img = make_texture(seed, size, kind, blur_px, detail)
+    img = make_texture(seed, size, kind, blur_px, detail, gain)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=d)
     os.close(fd)
     try:

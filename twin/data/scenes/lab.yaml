@@ -17,6 +17,13 @@ texture_scale: 4.0
 # spectra; 1 texture version 1's natural-image spectra (slopes 0.8 lower, 2-8 texel blur). With
 # texture_scale 1 and texture_detail 1 a scene has the surfaces of texture version 1.
 # texture_detail: 0.0
+# The room's size and depth range (twin/world/catalog.py expand_room): the shell's horizontal extent times
+# room_scale (0.8-4) about its centre; what stands against a wall moves with it, the rest scales about the
+# centre; the robot's table, the free boxes, the people and the lights stay. Default 1: the room above.
+# room_scale: 1.0
+# Large low-frequency structures: `count` flat panels on the walls, each the wall texture brightened or
+# darkened by `contrast` (gain 1 +- contrast), sides uniform in size_m, placed from `seed`. Default: none.
+# wall_panels: {count: 0, contrast: 0.3, size_m: [1.0, 2.5], seed: 0}
 
 shell:                     # the room interior (floor, ceiling, 4 walls)
   min_m: [-3.0, -2.5, 0.0]

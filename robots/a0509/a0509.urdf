@@ -4,7 +4,8 @@
 
   Every number comes from Doosan's public description packages R1/R2 and controller files C1 (named
   in robots/a0509/README.md, with the source of every number) or from calib/insta360_one_x2.yaml; no
-  upstream URDF, xacro or mesh was copied.
+  upstream URDF or xacro was copied. The arm's visual meshes are Doosan's (meshes/A0509_*.stl,
+  decimated; meshes/LICENSE.doosan).
 
   Units: m, rad, kg, kg m^2, N m, rad/s.
   Names follow R2 (base_link, link_1..link_6, joint_1..joint_6); J1 height is R1's 0.1555 m, so the
@@ -13,34 +14,30 @@
   Collision: Doosan's own capsule model (C1 BV/MF_A0509.xml) for link_2..link_5 (PyBullet capsule:
   along local z, `length` = distance between the two hemisphere centres), cylinders for base_link,
   link_1 and link_6, boxes for the bracket and the camera body.
-  Visual: primitives sized from the collision-mesh AABBs (R1 meshes).
+  Visual: the arm is Doosan's meshes (raw vertices in mm, scale 0.001, origin 0, as R1/R2), coloured
+  per mesh as Doosan's a0509_white DAE materials; the camera rig is primitives.
   Camera: lens_c1 / lens_c2 are massless frames whose poses in link_6 equal T_flange_lens of
   calib/insta360_one_x2.yaml (composed through camera_mount and camera_body; rpy at 16 digits).
 -->
 <robot name="a0509_one_x2">
 
-  <material name="doosan_white"><color rgba="0.93 0.93 0.92 1"/></material>
+  <!-- Arm colours: the diffuse colours of Doosan's a0509_white DAE materials (per mesh). A material
+       NAME_blue is the a0509_blue DAE colour that replaces NAME with the scene option arm_finish: blue. -->
+  <material name="doosan_shell"><color rgba="1 1 1 1"/></material>
+  <material name="doosan_shell_blue"><color rgba="0.1384 0.188 0.2384 1"/></material>
+  <material name="doosan_ring"><color rgba="0.65 0.65 0.65 1"/></material>
+  <material name="doosan_base"><color rgba="0.4 0.4 0.4 1"/></material>
+  <material name="doosan_mark"><color rgba="0.8 0.8 0.8 1"/></material>
   <material name="doosan_grey"><color rgba="0.55 0.57 0.60 1"/></material>
-  <material name="doosan_blue"><color rgba="0.25 0.50 0.80 1"/></material>
   <material name="x2_black"><color rgba="0.08 0.08 0.09 1"/></material>
   <material name="bracket_alu"><color rgba="0.72 0.73 0.75 1"/></material>
   <material name="lens_glass"><color rgba="0.15 0.18 0.25 1"/></material>
 
   <link name="base_link">
     <visual>
-      <origin xyz="0 0 0.04225" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.091 0.091 0.0845"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0.0895" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0905 0.0905 0.01"/></geometry>
-      <material name="doosan_grey"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0.003" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.092 0.092 0.006"/></geometry>
-      <material name="doosan_grey"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_0_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_base"/>
     </visual>
     <!-- mesh 0_0 AABB: r 0.091, z 0..0.0945 -->
     <collision>
@@ -64,29 +61,19 @@
 
   <link name="link_1">
     <visual>
-      <origin xyz="0 0 -0.044" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.034"/></geometry>
-      <material name="doosan_grey"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_1_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_ring"/>
     </visual>
     <visual>
-      <origin xyz="0 0.00165 0.03" rpy="0 0 0"/>
-      <geometry><box size="0.1222 0.1247 0.08"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_1_1.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <visual>
-      <origin xyz="0 0.00165 0" rpy="-1.57079632679 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1247"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0.07225 0" rpy="-1.57079632679 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.0165"/></geometry>
-      <material name="doosan_blue"/>
-    </visual>
-    <visual>
-      <origin xyz="0 -0.0087 0.0894" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.05 0.05 0.04"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_1_2.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_ring"/>
     </visual>
     <!-- link1 AABB x +-0.0611, y -0.0607..0.0805, z -0.061..0.1094: enclosing cylinder about z, r = larger half-extent 0.0706 -->
     <collision>
@@ -110,24 +97,24 @@
 
   <link name="link_2">
     <visual>
-      <origin xyz="0.0017 0 0.1727" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1564"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_2_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <visual>
-      <origin xyz="0.0017 0 0.0875" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0615 0.0615 0.014"/></geometry>
-      <material name="doosan_blue"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_2_1.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <visual>
-      <origin xyz="0.2045 0 0.1415" rpy="0 1.57079632679 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0588 0.0588 0.281"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_2_1_mark.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_mark"/>
     </visual>
     <visual>
-      <origin xyz="0.4074 0 0.1657" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0611 0.0611 0.1704"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_2_2.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <!-- Doosan capsule (C1 BV/MF_A0509.xml) shoulder housing: A (0.0195,0,0.025) B (0.0195,0,0.155) r 0.100 -->
     <collision name="shoulder_housing">
@@ -156,19 +143,14 @@
 
   <link name="link_3">
     <visual>
-      <origin xyz="0 0 0.00705" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0578 0.0578 0.1139"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_3_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_ring"/>
     </visual>
     <visual>
-      <origin xyz="0 0.0406 0.00705" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0578 0.0578 0.1139"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0.07225" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0587 0.0587 0.0165"/></geometry>
-      <material name="doosan_blue"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_3_1.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <!-- Doosan capsule elbow: A (0,0.0095,0.015) B (0,0.0095,0.170) r 0.090 -->
     <collision name="elbow">
@@ -192,24 +174,14 @@
 
   <link name="link_4">
     <visual>
-      <origin xyz="0 0 -0.2788" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0452 0.0452 0.06"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_4_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <visual>
-      <origin xyz="0 0.061 -0.1519" rpy="-2.10652732396 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0452 0.0452 0.246159379265"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0.134 0" rpy="-1.57079632679 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.14"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0.2115 0" rpy="-1.57079632679 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0506 0.0506 0.015"/></geometry>
-      <material name="doosan_blue"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_4_1.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <!-- Doosan capsule forearm (diagonal): A (0,0,-0.2815) B (0,0.170,0.0085) r 0.060 -->
     <collision name="forearm">
@@ -233,24 +205,14 @@
 
   <link name="link_5">
     <visual>
-      <origin xyz="0 0 0.0004" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.1012"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_5_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_ring"/>
     </visual>
     <visual>
-      <origin xyz="0 0 0.0575" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0451 0.0451 0.013"/></geometry>
-      <material name="doosan_blue"/>
-    </visual>
-    <visual>
-      <origin xyz="0 -0.029 0" rpy="-1.57079632679 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.045 0.045 0.058"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0.0475 0.0004" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0504 0.0504 0.1012"/></geometry>
-      <material name="doosan_white"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_5_1.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_shell"/>
     </visual>
     <!-- Doosan capsule wrist (also covers link6): A (0,0.0465,0) B (0,-0.0785,0) r 0.055 -->
     <collision name="wrist">
@@ -274,14 +236,9 @@
 
   <link name="link_6">
     <visual>
-      <origin xyz="0 0 -0.038" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0434 0.0434 0.056"/></geometry>
-      <material name="doosan_white"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 -0.005" rpy="0 0 0"/>
-      <geometry><mesh filename="meshes/cylinder12.obj" scale="0.0436 0.0436 0.01"/></geometry>
-      <material name="doosan_grey"/>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><mesh filename="meshes/A0509_6_0.stl" scale="0.001 0.001 0.001"/></geometry>
+      <material name="doosan_ring"/>
     </visual>
     <!-- mesh 6_0: r 0.0434, z -0.066..0 -->
     <collision>

@@ -492,7 +492,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
             describe["safety"] = safety_cfg.to_dict()
             describe["arm"] = {"mode": spec.plant.mode, "substeps": plant.substeps, "dls_lambda0": plant.dls_lambda0,
                                "dls_w0": plant.dls_w0}
-            view = {"urdf_path": str(robot.urdf_path), "T_world_base": np.asarray(scene.T_world_base),
+            view = {"urdf_path": str(robot.visual_urdf_path), "T_world_base": np.asarray(scene.T_world_base),
                     "joint_names": list(robot.joint_names)}
         sensor = _sensor(spec, rig)
         return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],

@@ -119,7 +119,8 @@ def open_world(scene: str | None = None, seed: int = 0, *, overrides: dict | Non
                 from twin.world.scenes import SceneError
 
                 raise SceneError(f"scene {scene!r} has no robot mount")
-            world.robot = A0509.load(cid, T_world_base=base, urdf_path=urdf_path)
+            finish = "white" if world.scene is None else world.scene.arm_finish
+            world.robot = A0509.load(cid, T_world_base=base, urdf_path=urdf_path, finish=finish)
         if cameras is not None:
             settings = settings if settings is not None else RenderSettings()
             if settings.light is None:

@@ -225,7 +225,11 @@ MOUNT_TYPES = ("table", "pedestal", "desk", "workbench", "box")
 WALLS = ("north", "south", "east", "west")
 TOP_KEYS = ("format", "name", "description", "base", "floor_z", "max_cell_m", "texture_scale", "texture_detail", "shell",
             "robot_mount", "light", "light_schedule", "cell_box", "free_boxes", "wall_items", "inner_walls", "objects",
-            "people", "people_phase_seed", "room_scale", "wall_panels")
+            "people", "people_phase_seed", "room_scale", "wall_panels", "arm_finish")
+#: The arm's paint finishes, the scene field ``arm_finish`` (robots/a0509/README.md "Colours"):
+#: 'white' is the URDF as written; for another finish F every material M of the URDF that has a
+#: material M_F takes M_F's colour (:func:`twin.world.robot.urdf_with_finish`).
+ARM_FINISHES = ("white", "blue")
 #: Scene fields a run file's ``scene.params`` may not set (what the scene is, not how it looks).
 FIXED_KEYS = ("format", "name", "base", "description")
 MAX_ITEMS = 500
@@ -312,6 +316,7 @@ def validate_scene(p: dict) -> None:
         if b < a:
             raise FieldError("wall_panels.size_m", "[smallest, largest] with smallest <= largest", [a, b])
         number(wp.get("seed", 0), "wall_panels.seed", lo=0, hi=2**63 - 1, integer=True)
+    choice(p.get("arm_finish", "white"), "arm_finish", ARM_FINISHES)
     sh = keys(p["shell"], "shell", ("min_m", "max_m", "textures"), ("wall_thickness_m",))
     _box({"min_m": sh["min_m"], "max_m": sh["max_m"]}, "shell")
     number(sh.get("wall_thickness_m", 0.2), "shell.wall_thickness_m", lo=0.0, lo_open=True, hi=10.0, unit="m")

@@ -38,6 +38,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from twin.geometry import invert, make_pose, pose_from_quat
+from twin.world.catalog import ARM_FINISHES
 
 ARM_JOINT_NAMES = ("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")
 FLANGE_LINK = "link_6"
@@ -72,6 +73,42 @@ def robots_dir() -> Path:
         + ". Set TWIN_ROBOTS_DIR to the directory that holds a0509/a0509.urdf.")
 
 
+def urdf_with_finish(urdf_path, finish: str = "white") -> Path:
+    """The URDF of the arm painted in ``finish``: ``urdf_path`` itself for 'white'; else a copy in
+    the cache directory (``$TWIN_CACHE_DIR/robots``, named by a hash of its contents) in which every
+    top-level material M that has a material M_<finish> takes that colour and every mesh filename
+    is absolute. Geometry, frames, inertials and collision elements are the same elements.
+
+    Raises:
+        ValueError: ``finish`` not in :data:`ARM_FINISHES`, or no material of the URDF has a
+            ``_<finish>`` variant.
+    """
+    import hashlib
+
+    from twin.world.textures import cache_dir, write_shared
+
+    path = Path(urdf_path)
+    if finish not in ARM_FINISHES:
+        raise ValueError(f"arm finish {finish!r}: expected one of {', '.join(ARM_FINISHES)}")
+    if finish == "white":
+        return path
+    root = ET.parse(path).getroot()
+    materials = {m.get("name"): m for m in root.findall("material")}
+    suffix = f"_{finish}"
+    changed = [n for n in materials if not n.endswith(suffix) and n + suffix in materials]
+    if not changed:
+        raise ValueError(f"{path}: no material has a '{suffix}' variant for arm finish {finish!r}")
+    for name in changed:
+        materials[name].find("color").set("rgba", materials[name + suffix].find("color").get("rgba"))
+    for mesh in root.iter("mesh"):
+        mesh.set("filename", str((path.parent / mesh.get("filename")).resolve()))
+    data = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    out = cache_dir("robots") / f"{path.stem}-{finish}-{hashlib.sha1(data).hexdigest()[:16]}.urdf"
+    if not out.is_file():
+        write_shared(out, lambda tmp: Path(tmp).write_bytes(data))
+    return out
+
+
 @dataclass(frozen=True)
 class Proximity:
     """Closest points between a robot link and another link or body (a named getClosestPoints row).
@@ -93,10 +130,13 @@ class A0509:
     (``joint_1..joint_6``) in rad, rad/s, N m.
     """
 
-    def __init__(self, client_id: int, body_id: int, urdf_path: Path, use_self_collision: bool = True):
+    def __init__(self, client_id: int, body_id: int, urdf_path: Path, use_self_collision: bool = True,
+                 finish: str = "white", loaded_path: Path | None = None):
         self._cid = int(client_id)
         self._body = int(body_id)
         self._urdf_path = Path(urdf_path)
+        self._finish = str(finish)
+        self._loaded_path = Path(loaded_path) if loaded_path is not None else self._urdf_path
         self.use_self_collision = bool(use_self_collision)
         cid = self._cid
         n = p.getNumJoints(self._body, physicsClientId=cid)
@@ -141,13 +181,16 @@ class A0509:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def load(cls, client_id: int, T_world_base=None, urdf_path=None, use_self_collision: bool = True) -> "A0509":
+    def load(cls, client_id: int, T_world_base=None, urdf_path=None, use_self_collision: bool = True,
+             finish: str = "white") -> "A0509":
         """Load the URDF as a fixed-base body in ``client_id``.
 
         Args:
             client_id: PyBullet physics client id.
             T_world_base: 4x4 pose of ``base_link`` in the world (default identity).
             urdf_path: URDF file (default: :func:`robots_dir` / a0509/a0509.urdf).
+            finish: one of :data:`ARM_FINISHES`; PyBullet loads :func:`urdf_with_finish`'s file
+                (:attr:`visual_urdf_path`).
             use_self_collision: whether self-collision is to be monitored (by twin.safety with
                 getClosestPoints on the capsule model). PyBullet's ``URDF_USE_SELF_COLLISION`` contact
                 flag is never set: Doosan's capsules overlap structurally (base_link/link_2,
@@ -155,17 +198,19 @@ class A0509:
 
         Raises:
             FileNotFoundError: the URDF cannot be found.
+            ValueError: an unknown finish, or a URDF without its colours.
         """
         path = Path(urdf_path) if urdf_path is not None else robots_dir() / URDF_RELATIVE
         if not path.is_file():
             raise FileNotFoundError(f"A0509 URDF not found: {path}")
+        painted = urdf_with_finish(path, finish)
         T = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=float)
         quat = Rotation.from_matrix(T[:3, :3]).as_quat()
-        body = p.loadURDF(str(path), basePosition=T[:3, 3].tolist(), baseOrientation=quat.tolist(),
+        body = p.loadURDF(str(painted), basePosition=T[:3, 3].tolist(), baseOrientation=quat.tolist(),
                           useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=int(client_id))
         if body < 0:
-            raise RuntimeError(f"PyBullet failed to load {path}")
-        return cls(client_id, body, path, use_self_collision)
+            raise RuntimeError(f"PyBullet failed to load {painted}")
+        return cls(client_id, body, path, use_self_collision, finish=finish, loaded_path=painted)
 
     # ------------------------------------------------------------------ static properties
     @property
@@ -178,7 +223,18 @@ class A0509:
 
     @property
     def urdf_path(self) -> Path:
+        """The robot's URDF (robots/a0509/a0509.urdf unless another was given)."""
         return self._urdf_path
+
+    @property
+    def finish(self) -> str:
+        """The arm's paint finish (one of :data:`ARM_FINISHES`)."""
+        return self._finish
+
+    @property
+    def visual_urdf_path(self) -> Path:
+        """The file PyBullet loaded: :attr:`urdf_path` painted in :attr:`finish`."""
+        return self._loaded_path
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -280,6 +280,11 @@ class Scene:
     _probe: int | None = None
 
     @property
+    def arm_finish(self) -> str:
+        """The arm's paint finish in this scene (the scene field ``arm_finish``, 'white' by default)."""
+        return str(self.params.get("arm_finish", "white"))
+
+    @property
     def spec(self) -> tuple:
         """(name, seed, overrides): enough to rebuild the same scene in another client."""
         return (self.name, self.seed, copy.deepcopy(self.overrides))

@@ -255,12 +255,27 @@ def make_texture(seed: int, size: int = 512, kind: str = "wall", blur_px: float 
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
-def cache_dir() -> Path:
-    """``$TWIN_CACHE_DIR/textures`` or ``~/.cache/twin/textures`` (created if missing)."""
+def cache_dir(what: str = "textures") -> Path:
+    """``$TWIN_CACHE_DIR/<what>`` or ``~/.cache/twin/<what>`` (created if missing)."""
     root = os.environ.get("TWIN_CACHE_DIR")
-    d = Path(root) / "textures" if root else Path.home() / ".cache" / "twin" / "textures"
+    d = Path(root) / what if root else Path.home() / ".cache" / "twin" / what
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def write_shared(path: Path, write) -> Path:
+    """Create ``path`` (in a cache directory) by ``write(tmp_path)`` on a private temporary file
+    renamed into place atomically: concurrent writers of identical contents race harmlessly."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
 
 
 def texture_key(seed: int, kind: str, size: int = 512, blur_px: float | None = None, detail: float = 0.0,
@@ -288,16 +303,11 @@ def texture_file(seed: int, kind: str = "wall", size: int = 512, blur_px: float 
     if path.exists():
         return path
     img = make_texture(seed, size, kind, blur_px, detail, gain)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=d)
-    os.close(fd)
-    try:
+
+    def write(tmp):
         if not cv2.imwrite(tmp, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
             raise OSError(f"cannot write texture {tmp}")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return write_shared(path, write)
 
 
 def radial_power_spectrum(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,9 @@ texture_scale: 4.0
 # Large low-frequency structures: `count` flat panels on the walls, each the wall texture brightened or
 # darkened by `contrast` (gain 1 +- contrast), sides uniform in size_m, placed from `seed`. Default: none.
 # wall_panels: {count: 0, contrast: 0.3, size_m: [1.0, 2.5], seed: 0}
+# The arm's paint (robots/a0509/README.md): white [default], Doosan's white A0509; blue, its blue
+# variant. Which one the real arm wears is not known.
+# arm_finish: white
 
 shell:                     # the room interior (floor, ceiling, 4 walls)
   min_m: [-3.0, -2.5, 0.0]

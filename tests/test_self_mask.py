@@ -1,7 +1,8 @@
 """The arm's own links in the lenses: the renderer marks them, every method leaves them out when
-asked, and with the default self-mask small arm displacements near 'ready' converge -- without it
-the same start stops at a false minimum ~8 mm away (the cause: the static-scene L of eqs. 12-15
-does not model how the arm moves in its own images)."""
+asked, and small arm displacements near 'ready' converge with the default self-mask. Without it
+the same start converges too with Doosan's meshes as the arm's shape; with the earlier cylinder
+model it stopped at a false minimum ~8 mm away (the static-scene L of eqs. 12-15 does not model
+how the arm moves in its own images, so whether that costs a run depends on what the arm looks like)."""
 
 import numpy as np
 import pytest
@@ -89,9 +90,10 @@ def _near_ready(self_mask: bool):
     return parse_run(doc, "self-mask test")
 
 
-def test_small_arm_displacement_near_ready_converges_with_the_default_self_mask(tmp_path):
+def test_small_arm_displacement_near_ready_converges_with_and_without_the_self_mask(tmp_path):
     s = execute(_near_ready(True), "dhpvs", tmp_path / "mask", record=False, progress=False)
     assert s.outcome == "converged" and s.final_error.t_norm_mm <= 2.5 and s.final_error.r_norm_deg <= 0.25
     assert 0.05 < s.extra_final["excluded_fraction"] < 0.6
     s = execute(_near_ready(False), "dhpvs", tmp_path / "plain", record=False, progress=False)
-    assert s.final_error.t_norm_mm > 5.0, s.final_error         # the arm's false minimum (~7.9 mm)
+    # measured 0.45 mm / 0.010 deg (the cylinder arm stopped 7.9 mm away)
+    assert s.outcome == "converged" and s.final_error.t_norm_mm <= 2.5 and s.final_error.r_norm_deg <= 0.25, s.final_error

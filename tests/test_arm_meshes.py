@@ -1,6 +1,7 @@
 """The arm's visual geometry is Doosan's meshes (robots/a0509/README.md "Visual meshes"): every arm
-link carries its meshes in PyBullet, both renderers draw and mask them alike, and the blue finish
-changes colours only."""
+link carries its meshes in PyBullet and in the Rerun recording, both renderers draw and mask them
+(tests/test_self_mask.py compares the two masks pixel by pixel), and the blue finish changes
+colours only."""
 
 import xml.etree.ElementTree as ET
 
@@ -112,3 +113,36 @@ def test_unknown_finish_is_refused(tmp_path, monkeypatch):
     bare.write_text('<robot name="r"><material name="m"><color rgba="1 1 1 1"/></material><link name="a"/></robot>')
     with pytest.raises(ValueError, match="no material has a '_blue' variant"):
         urdf_with_finish(bare, "blue")
+
+
+def test_rerun_recording_holds_the_arm_meshes_in_the_finish(tmp_path, monkeypatch):
+    """The Rerun sink logs the painted URDF through the viewer's loader: every arm mesh as an STL
+    asset in its link, the shells in the finish's colour (Rerun takes URDF colours as linear)."""
+    from types import SimpleNamespace
+
+    from tests.helpers import rrd_chunks
+    from twin.sinks.rerun_sink import RerunSink
+    from twin.world.robot import ARM_JOINT_NAMES
+
+    monkeypatch.setenv("TWIN_CACHE_DIR", str(tmp_path))
+    img = np.full((16, 16), 100.0, np.float32)
+    info = SimpleNamespace(desired_images=[img, img], T_world_desired=np.eye(4), T_world_start=np.eye(4))
+    albedo = {}
+    for finish in ("white", "blue"):
+        path = tmp_path / f"{finish}.rrd"
+        sink = RerunSink(path, name=finish, robot={"urdf_path": urdf_with_finish(URDF, finish), "T_world_base": np.eye(4),
+                                                   "joint_names": list(ARM_JOINT_NAMES)})
+        sink.on_start(info)
+        sink.on_end(SimpleNamespace(T_world_final=np.eye(4), outcome="converged", reason="test"))
+        chunks = rrd_chunks(path)
+        assert not [r for c in chunks if c["entity"] == "/events" for r in c["rows"] if "URDF not logged" in str(r)]
+        assets = {c["entity"].split("visual_geometries/")[-1]: r for c in chunks for r in c["rows"]
+                  if "visual_geometries" in c["entity"] and "Asset3D:blob" in r}
+        for link, meshes in LINK_MESHES.items():
+            for k in range(len(meshes)):
+                assert assets[f"{link}/visual_{k}"]["Asset3D:media_type"] == "[model/stl]"
+        albedo[finish] = {e: r["Asset3D:albedo_factor"] for e, r in assets.items()}
+    changed = {e for e in albedo["white"] if albedo["white"][e] != albedo["blue"][e]}
+    assert changed == {"link_1/visual_1", "link_2/visual_0", "link_2/visual_1", "link_2/visual_3", "link_3/visual_1",
+                       "link_4/visual_0", "link_4/visual_1", "link_5/visual_1"}
+    assert albedo["white"]["link_1/visual_1"] == f"[{0xFFFFFFFF}]"

@@ -285,6 +285,9 @@ def test_bad_input_is_one_line(reference, tmp_path):
         assert "Traceback" not in r.output
 
 
+OLD_HASH = "ab" * 32
+
+
 def test_store_format_1_is_read_and_upgraded_and_later_formats_refused(tmp_path):
     """A database of the first store format (no ensemble columns) reads as it is and gains the
     columns when resumed; one of a later format is refused in one line."""
@@ -298,14 +301,19 @@ def test_store_format_1_is_read_and_upgraded_and_later_formats_refused(tmp_path)
                 tl_m REAL, ta_m2 REAL, cn_mean REAL, cn_start REAL, iterations INTEGER, final_t_mm REAL,
                 final_r_deg REAL, initial_t_mm REAL, initial_r_deg REAL, wall_time_s REAL, finished_at TEXT NOT NULL,
                 summary_json TEXT, error TEXT);
-            INSERT INTO meta VALUES ('config_hash', 'abc');
+            INSERT INTO meta VALUES ('config_hash', '%s');
+            INSERT INTO meta VALUES ('name', 'old');
+            INSERT INTO meta VALUES ('config_json', '{"n_poses": 1, "difficulties": {"d1": {}}, "methods": ["dhpvs"]}');
+            INSERT INTO meta VALUES ('n_runs', '1');
+            INSERT INTO meta VALUES ('run_order', '["p01-d1-dhpvs"]');
+""" % OLD_HASH + """
             INSERT INTO runs (run_id, seq, pose, difficulty, method, status, finished_at, error)
                 VALUES ('p01-d1-dhpvs', 0, 1, 'd1', 'dhpvs', 'error', 'then', 'boom');
         """)
     with CampaignStore.open_read(old) as st:
         (r,) = st.rows("error")
         assert r["sample"] is None and r["unknowns_json"] is None and r["error"] == "boom"
-    with CampaignStore.resume(old, "abc") as st:
+    with CampaignStore.resume(old, OLD_HASH) as st:
         assert st.meta()["store_format"] == 2
     with sqlite3.connect(old / "results.sqlite") as c:
         cols = {row[1] for row in c.execute("PRAGMA table_info(runs)")}

@@ -201,6 +201,8 @@ def _results(path: Path, fields) -> list[dict]:
                          status="done") for r in done]
             rows += [_row(None, fields, run_id=r["run_id"], pose=r["pose"], difficulty=r["difficulty"],
                           method=r["method"], status="error", error=r["error"]) for r in store.rows("error")]
+            rows += [_row(None, fields, run_id=rid, status="error", error=f"the store's row cannot be trusted: {why}")
+                     for rid, why in store.invalid_rows()]
             order = {rid: i for i, rid in enumerate(store.meta().get("run_order") or [])}
         return sorted(rows, key=lambda r: order.get(r["run_id"], len(order)))
     dirs = [path] if (path / SUMMARY).is_file() else find_run_dirs(path)[0]

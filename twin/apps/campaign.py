@@ -66,6 +66,7 @@ import click
 
 from twin.campaignfile import (POSE_SEED, CampaignError, CampaignSpec, config_hash,  # noqa: F401 - the campaign's
                                load_campaign, parse_campaign, run_spec)                # file, used with it
+from twin.campaign_store import campaign_run_id, sample_run_id
 from twin.records import RunSummary
 from twin.runfile import RunFileError, RunSpec
 from twin.uncertainty import DESIGN_VERSION
@@ -215,7 +216,7 @@ def expand(spec: CampaignSpec, width: int | None = None, space: _FreeSpace | Non
         for d, disp in zip(spec.difficulties, disps):
             rs = None
             for m in spec.methods:
-                rid = f"p{p:02d}-{d.name}-{m}"
+                rid = campaign_run_id(p, d.name, m)
                 if rs is None:
                     rs = run_spec(spec, desired, disp, f"p{p:02d}-{d.name}", width)
                 runs.append(CampaignRun(len(runs), rid, p, d.name, m, rs))
@@ -494,6 +495,21 @@ def check_options(limit=None, workers=None, width=None, error: type[Exception] =
         raise error(f"--width: expected at least 8 px, got {width!r}")
 
 
+def check_calibrations(runs: list) -> None:
+    """Read every calibration file the runs use (CalibrationError, one line, before any store is
+    made or worker started: a campaign with a bad calibration would fail every run)."""
+    from twin.calib import load_rig
+
+    for calib in {r.spec.camera.calib for r in runs}:
+        load_rig(calib)
+
+
+def run_identities(runs: list) -> dict:
+    """{run_id: (seq, pose, difficulty, method, sample, experiment)} of an expansion: what the
+    store's rows must agree with."""
+    return {r.run_id: (r.seq, r.pose, r.difficulty, r.method, r.sample, r.experiment) for r in runs}
+
+
 def run_runs(out: Path, runs: list, selected: list, h: str, meta: dict, create_meta: dict | None = None, *,
              resume: bool = False, workers: int | None = None, ray: str | None = None, progress: bool | None = None,
              stop=None) -> CampaignReport:
@@ -507,8 +523,9 @@ def run_runs(out: Path, runs: list, selected: list, h: str, meta: dict, create_m
     from twin.campaign_store import CampaignStore
     from twin.servo import StopFlag, stop_on_signals
 
+    check_calibrations(selected)
     if resume:  # check the directory before starting any worker or cluster
-        store = CampaignStore.resume(out, h, meta)
+        store = CampaignStore.resume(out, h, meta, expected=run_identities(runs))
         done = store.done_ids()
     else:
         CampaignStore.check_new(out)
@@ -642,7 +659,7 @@ def expand_campaign(spec: CampaignSpec, k: int, seed: int = 0, width: int | None
                 key = id(r.spec)  # the methods of a (pose, difficulty) share one spec
                 if key not in resolved:
                     resolved[key] = r.spec.with_fields(changes, spec.source) if changes else r.spec
-                runs.append(CampaignRun(len(runs), f"k{i + 1:03d}-{r.run_id}", r.pose, r.difficulty, r.method,
+                runs.append(CampaignRun(len(runs), sample_run_id(i + 1, r.run_id), r.pose, r.difficulty, r.method,
                                         resolved[key], sample=i + 1, unknowns=smp.values, record=record))
     finally:
         if own:

@@ -203,13 +203,15 @@ def _unknowns(doc) -> Unknowns:
 
 
 def load_cells(out_dir) -> tuple[dict, list[Cell], list, list]:
-    """(meta, cells, done rows, error rows) of an ensemble directory."""
+    """(meta, cells, done rows, error rows) of an ensemble directory; the meta's ``invalid_rows``:
+    the rows that cannot be trusted ([(run_id, why)]), named by the report and left out of it."""
     from twin.campaign_store import CampaignStore, CampaignStoreError
 
     with CampaignStore.open_read(out_dir) as store:
         meta = store.meta()
         rows = store.rows("done")
         errors = store.rows("error")
+        meta["invalid_rows"] = store.invalid_rows()    # the report names them; they are in no number
     kind = meta.get("kind", "campaign")
     if kind not in ("replay-ensemble", "campaign-ensemble"):
         raise CampaignStoreError(f"{Path(out_dir) / 'results.sqlite'}: not an ensemble (made by `twin campaign` "
@@ -517,6 +519,8 @@ def sensitivity_figure(path: Path, cells: list[Cell], sens: dict) -> bool:
 # ---------------------------------------------------------------------------------- report
 def build_report(out_dir, png: bool = True) -> str:
     """Write the report files of ensemble directory ``out_dir``; return the printed summary."""
+    from twin.campaign_store import left_out
+
     out_dir = Path(out_dir)
     meta, cells, rows, errors = load_cells(out_dir)
     replay = meta.get("kind") == "replay-ensemble"
@@ -525,6 +529,7 @@ def build_report(out_dir, png: bool = True) -> str:
     done, total = len(rows), meta.get("n_runs")
     head = [f"# Ensemble: {meta.get('name')} ({'real experiments' if replay else 'Table I protocol'})", "",
             f"{done} of {total} runs done" + (f", {len(errors)} raised (not counted)" if errors else "") +
+            (f", {left_out(meta['invalid_rows'])}" if meta["invalid_rows"] else "") +
             f"; K = {ens.get('k')} samples per cell, ensemble seed {ens.get('seed')}, design {ens.get('design')} "
             f"(scrambled Sobol, twin/uncertainty.py). Probabilities are k/n over a cell's finished samples with "
             f"95 % Wilson intervals; classes and statistics: twin/apps/ensemble_report.py.", ""]

@@ -243,7 +243,7 @@ def figure(path: Path, out_dir: Path, rows, agg, paper, methods, difficulties, n
 
 def build_table(out_dir, png: bool = True) -> str:
     """Read DIR/results.sqlite, write table.md / table.csv / table.png; returns the Markdown."""
-    from twin.campaign_store import CampaignStore
+    from twin.campaign_store import CampaignStore, left_out
 
     out_dir = Path(out_dir)
     with CampaignStore.open_read(out_dir) as store:
@@ -268,8 +268,7 @@ def build_table(out_dir, png: bool = True) -> str:
           f"{len(rows)} of {n_total} runs done" + (f", {len(errors)} raised (not averaged: "
                                                    f"{', '.join(r['run_id'] for r in errors[:10])}"
                                                    f"{' …' if len(errors) > 10 else ''})" if errors else "")
-          + (f", {len(invalid)} rows left out as not whole ({'; '.join(f'{r}: {w}' for r, w in invalid[:5])}"
-             f"{' …' if len(invalid) > 5 else ''}; `twin campaign --resume` runs them again)" if invalid else "") + ".",
+          + (f", {left_out(invalid)}" if invalid else "") + ".",
           f"Scene {cfg.get('scene', {}).get('name')!s} (seed {cfg.get('scene', {}).get('seed')!s}), "
           f"{cfg.get('n_poses')} desired poses, campaign seed {cfg.get('seed')}.", "",
           markdown(agg_all, paper, methods, difficulties,

@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from twin.photometric import METHODS
-from twin.runfile import SCENES, RunFileError, RunSpec, parse_method_options, parse_methods, parse_run
+from twin.runfile import (SCENES, RunFileError, RunSpec, input_digests, parse_method_options, parse_methods,
+                          parse_run)
 from twin.uncertainty import Prior, Unknown, Unknowns, parse_unknowns
 from twin.validate import FieldError, InputError, choice, from_mapping, keys, located, mapping, number, text, vector
 from twin.yamlio import read_yaml
@@ -266,11 +267,13 @@ def run_spec(spec: CampaignSpec, desired, displacement, run_id: str, width: int 
 def config_hash(spec: CampaignSpec, width: int | None = None) -> str:
     """sha256 of everything that determines the runs (not the title, the paper's values or the
     unknowns, which only ``--ensemble`` samples; the ``--width`` override is included; ``--limit``
-    is not: it only selects a prefix)."""
+    is not: it only selects a prefix), with the contents of the files the runs read
+    (:func:`twin.runfile.input_digests`: calibration, scene files)."""
     d = spec.to_dict()
     d.pop("title")
     d.pop("paper")
     d.pop("uncertain", None)
     d["width_override"] = width
     d["sampler"] = SAMPLER_VERSION
+    d["inputs"] = input_digests(spec.run.get("calib"), spec.scene, arm=False)   # campaigns fly a free rig
     return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

@@ -350,6 +350,43 @@ def _paper(path, doc) -> dict:
     return out
 
 
+def input_digests(calib: str | None, scene: str, arm: bool) -> dict:
+    """{input: sha256 of its bytes} of the files a run reads besides its run file: the calibration
+    (``camera.calib``, else ``$TWIN_CALIB`` or the shipped one), the scene files (not for the
+    analytic room) and, for an arm, the URDF with every file it names. Keyed by the input's role
+    and name, not its path: the same contents elsewhere hash the same. A missing or unreadable
+    input is an InputError naming it (a campaign refuses up front instead of failing every run)."""
+    from xml.etree.ElementTree import ParseError
+
+    from twin.calib import CalibrationError, default_calib_path
+    from twin.world.catalog import SceneError, scene_files
+    from twin.yamlio import file_digest
+
+    import os
+
+    env = calib is None and os.environ.get("TWIN_CALIB")
+    out = {"calib": file_digest(Path(calib) if calib is not None else default_calib_path(),
+                                "calibration file" + (" (TWIN_CALIB)" if env else ""), CalibrationError)}
+    if scene != ANALYTIC:
+        out.update({f"scene/{p.name}": file_digest(p, "scene file", SceneError) for p in scene_files(scene)})
+    if arm:
+        from twin.world.robot import robot_files
+
+        try:
+            files = robot_files()
+        except (OSError, ParseError) as exc:
+            raise RunFileError(f"cannot read the robot model: {exc}") from None
+        root = files[0].parent
+        out.update({f"robot/{p.relative_to(root) if p.is_relative_to(root) else p.name}":
+                    file_digest(p, "robot file", RunFileError) for p in files})
+    return out
+
+
+def spec_input_digests(spec: RunSpec) -> dict:
+    """:func:`input_digests` of a run."""
+    return input_digests(spec.camera.calib, spec.scene.name, spec.plant.kind == "arm")
+
+
 def parse_run(doc: Any, path="<run>") -> RunSpec:
     """Validate a run document (already YAML-loaded) into a RunSpec."""
     err = RunFileError

@@ -98,6 +98,24 @@ def parse_yaml_text(text: str, where: str, error: type[Exception] = InputError):
         raise error(f"{where}: not accepted: nesting too deep") from None
 
 
+def file_digest(path, what: str, error: type[Exception] = InputError) -> str:
+    """sha256 (hex) of the bytes of a regular file; refusals name the file (one line)."""
+    import hashlib
+
+    path = Path(path)
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{path}: cannot read {what}: not a regular file")
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    return h.hexdigest()
+
+
 def read_text(path, what: str, error: type[Exception] = InputError, max_bytes: int = MAX_BYTES) -> str:
     """The UTF-8 text of a regular file of at most ``max_bytes``; refusals name the file."""
     path = Path(path)

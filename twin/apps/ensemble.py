@@ -33,7 +33,8 @@ import numpy as np
 
 from twin.apps.campaign import (ENSEMBLE_VERSION, CampaignRun, EnsembleError, check_k, check_options, finish_ensemble,
                                 run_runs)
-from twin.runfile import RunSpec, load_run
+from twin.campaign_store import replay_run_id
+from twin.runfile import RunSpec, load_run, spec_input_digests
 from twin.uncertainty import DESIGN_VERSION, Unknowns
 
 
@@ -60,19 +61,21 @@ def expand_replay(specs: list[RunSpec], k: int, seed: int = 0, method: str = "al
             values = samples[i].values
             run_spec = base.with_fields(values, spec.source)
             for m in methods:
-                runs.append(CampaignRun(len(runs), f"{spec.experiment}-k{i + 1:03d}-{m}", 1, "real", m, run_spec,
+                runs.append(CampaignRun(len(runs), replay_run_id(spec.experiment, i + 1, m), 1, "real", m, run_spec,
                                         sample=i + 1, experiment=spec.experiment, unknowns=values, record=record))
     return runs
 
 
 def replay_hash(specs: list[RunSpec], seed: int, method: str) -> str:
     """sha256 of what determines a replay ensemble's runs (each run file as resolved, with its
-    unknowns; the seed; the method filter) -- not K, nor the titles or the paper's values."""
+    unknowns and the contents of the files it reads (:func:`twin.runfile.input_digests`); the
+    seed; the method filter) -- not K, nor the titles or the paper's values."""
     docs = []
     for s in specs:
         d = s.to_doc()
         d.pop("title")
         d.pop("paper")
+        d["inputs"] = spec_input_digests(s)
         docs.append(d)
     blob = {"kind": "replay-ensemble", "version": ENSEMBLE_VERSION, "design": DESIGN_VERSION, "seed": int(seed),
             "method": method, "runs": docs}

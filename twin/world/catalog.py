@@ -89,6 +89,17 @@ def _scene_doc(name: str, chain: tuple = ()) -> tuple[dict, Path]:
     return doc, path
 
 
+def scene_files(name: str) -> list[Path]:
+    """The files scene ``name`` is read from: its scene file, then its chain of ``base`` files
+    (SceneError as :func:`scene_params` for an unknown or malformed scene)."""
+    _scene_doc(name)
+    files = []
+    while name is not None:
+        files.append(scenes_dir() / f"{name}.yaml")
+        name = _read_scene_file(files[-1]).get("base")
+    return files
+
+
 def scene_params(name: str, **overrides) -> dict:
     """The merged, validated parameters of scene ``name``: its YAML (over its ``base`` scene's, if
     any), then ``overrides`` deep-merged on top (dicts merge, other values replace).

@@ -567,3 +567,14 @@ class A0509:
             return confs[name]
         except KeyError:
             raise KeyError(f"no configuration {name!r}; known: {sorted(confs)}") from None
+
+
+def robot_files(urdf_path=None) -> list[Path]:
+    """The files the arm is read from: the URDF (default ``robots_dir() / a0509/a0509.urdf``),
+    every file it names (``filename`` attributes: meshes, relative to the URDF) and, for the
+    default arm, its named configurations; in a fixed order."""
+    urdf = Path(urdf_path) if urdf_path is not None else robots_dir() / URDF_RELATIVE
+    named = {e.get("filename") for e in ET.parse(urdf).iter() if e.get("filename")}
+    files = [urdf] + sorted(urdf.parent / f.removeprefix("file://") for f in named)
+    conf = urdf.parent / CONFIGURATIONS_RELATIVE.name
+    return files + ([conf] if urdf_path is None and conf.is_file() else [])

@@ -363,7 +363,7 @@ def left_out(invalid: list) -> str:
         return ""
     first = "; ".join(f"{r}: {w}" for r, w in invalid[:5])
     return (f"{len(invalid)} rows left out as not whole ({first}{' …' if len(invalid) > 5 else ''}; "
-            f"`--resume` runs them again)")
+            f"`--resume` runs again those of the run order)")
 
 
 class CampaignStore:

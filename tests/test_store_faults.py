@@ -93,10 +93,30 @@ def test_a_tampered_row_is_named_left_out_and_run_again(made, tmp_path, name, sq
     csv = (out / "table.csv").read_text().splitlines()
     dhpvs_d1 = next(ln for ln in csv if ln.startswith("dhpvs,d1,"))
     assert dhpvs_d1.split(",")[2] == ("0" if bad == "p01-d1-dhpvs" else "1"), dhpvs_d1   # n_runs of the cell
+    from twin import api
+
+    (row,) = [r for r in api.read_results(out, frame=False) if r["run_id"] == bad]
+    assert row["status"] == "error" and "cannot be trusted" in row["error"]
     rep = run_campaign(cfg, out=out, workers=1, limit=3, resume=True, progress=False)
     assert rep.n_done_now == (1 if rerun else 0) and rep.n_done_before == (2 if rerun else 3)
     with CampaignStore.open_read(out) as st:
         assert len(st.rows("done")) == 3 and [r for r, _ in st.invalid_rows()] == ([] if rerun else [bad])
+
+
+def test_the_ensemble_report_names_a_tampered_row_and_leaves_it_out(tmp_path):
+    from twin.apps.campaign import campaign_ensemble
+    from twin.apps.ensemble_report import build_report
+
+    doc = dict(DOC, difficulties={"d1": DOC["difficulties"]["d1"]})    # 3 runs per sample
+    out = tmp_path / "ens"
+    campaign_ensemble(write(tmp_path, doc), 1, out, workers=1, progress=False)
+    with contextlib.closing(sqlite3.connect(out / DB_NAME)) as c:
+        c.execute("UPDATE runs SET cs = 2 WHERE seq = 1")
+        c.commit()
+    head = build_report(out, png=False)
+    md = (out / "ensemble.md").read_text()
+    assert "2 of 3 runs done, 1 rows left out as not whole (k001-p01-d1-hpvs-c1: column cs (2)" in md, md[:600]
+    assert "k001-p01-d1-hpvs-c1" not in (out / "runs.csv").read_text() and head
 
 
 TAMPERED_META = [
@@ -206,6 +226,8 @@ def test_a_read_only_store_is_read_and_its_resume_refused_in_one_line(made, tmpf
     from twin import api
 
     assert [r["status"] for r in api.read_results(out, frame=False)] == ["done"] * 3
+    line = _one_line(CliRunner().invoke(cli, ["table", str(out)]))   # its files cannot be written there
+    assert "table.md" in line and "read-only" in line, line
     line = _one_line(CliRunner().invoke(cli, ["campaign", str(cfg), "--resume", "--out", str(out), "--limit", "4"]))
     assert "cannot resume: read-only" in line and "not a campaign results database" not in line, line
     line = _one_line(CliRunner().invoke(cli, ["campaign", str(cfg), "--out", str(d / "new"), "--limit", "1"]))

@@ -577,11 +577,12 @@ def build_report(out_dir, png: bool = True) -> str:
 def ensemble_report_command(out_dir, no_png):
     """Outcome distributions of the ensemble in DIR (ensemble.md, cells.csv, sensitivity.csv, runs.csv, PNGs)."""
     from twin.apps.cliutil import fail
+    from twin.rundir import OutputError
     from twin.campaign_store import CampaignStoreError
 
     try:
         text = build_report(out_dir, png=not no_png)
-    except CampaignStoreError as exc:
+    except (CampaignStoreError, OutputError) as exc:  # the store, or DIR cannot take the files
         fail(str(exc))
     click.echo(text)
     click.echo(f"wrote {Path(out_dir) / 'ensemble.md'}, cells.csv, sensitivity.csv, runs.csv"

@@ -302,10 +302,11 @@ def table(out_dir, no_png):
     """Aggregate DIR/results.sqlite into the paper's Table I (table.md, table.csv, table.png)."""
     from twin.campaign_store import CampaignStoreError
     from twin.apps.cliutil import fail
+    from twin.rundir import OutputError
 
     try:
         text = build_table(out_dir, png=not no_png)
-    except CampaignStoreError as exc:
+    except (CampaignStoreError, OutputError) as exc:  # the store, or DIR cannot take the files
         fail(str(exc))
     click.echo(text)
     click.echo(f"wrote {Path(out_dir) / 'table.md'}, table.csv" + ("" if no_png else ", table.png"))

@@ -132,6 +132,32 @@ def test_joint_limit_j3(robot, mode):
     assert_frozen(plant, robot, res)
 
 
+@pytest.mark.parametrize("side", ["lower", "upper"])
+def test_joint_exactly_at_limit_plus_margin(robot, side):
+    """A joint at its limit +- the margin, and one ulp to either side, for every joint: the check
+    decides with one comparison (distance to the hard limit < margin), never crashes, and a
+    violation names that joint and side with a non-negative excess over the margin."""
+    cfg = SafetyConfig()
+    mon = SafetyMonitor(robot, cfg)
+    m = math.radians(cfg.joint_margin_deg)
+    for j in range(6):
+        lo, hi = float(robot.lower[j]), float(robot.upper[j])
+        edge = lo + m if side == "lower" else hi - m
+        for a in (np.nextafter(edge, -math.inf), edge, np.nextafter(edge, math.inf)):
+            q = robot.named_configuration("ready").copy()
+            q[j] = a
+            robot.set_joint_positions(q)
+            mon.invalidate()
+            v, mg = mon.check()
+            dist = min(a - lo, hi - a)
+            assert mg["joint_margin_rad"] <= dist
+            if dist < m:
+                assert v is not None and v.kind == "joint_limit", (j, a, v)
+                assert v.detail["joint"] == robot.joint_names[j] and v.detail["bound"] == side
+                assert v.detail["beyond_margin_rad"] >= 0.0
+            else:
+                assert v is None or v.kind != "joint_limit", (j, a, v)
+
 def test_self_collision_forearm_meets_upper_arm(robot):
     robot.set_joint_positions(np.radians([0, 0, 130, 0, -45, 0]))
     plant = ArmPlant(robot, SafetyMonitor(robot, SafetyConfig()), mode="physics")

@@ -294,7 +294,6 @@ class SafetyMonitor:
         cfg = self.config
         m = math.radians(cfg.joint_margin_deg)
         self._margin_rad = m
-        self._lo, self._hi = robot.lower + m, robot.upper - m
         self._lo_hard, self._hi_hard = robot.lower, robot.upper
         self._joint_names = tuple(robot.joint_names)
         self._box_lo = None if cfg.cell_box_min is None else np.asarray(cfg.cell_box_min, float)
@@ -714,11 +713,10 @@ class SafetyMonitor:
         dists = [min(a - lo, hi - a) for a, lo, hi in zip(ql, self._lo_hard_l, self._hi_hard_l)]
         j = min(range(len(dists)), key=dists.__getitem__)
         mg["joint_margin_rad"], mg["joint_margin_joint"] = dists[j], self._joint_names[j]
-        if dists[j] < self._margin_rad:
-            j = next(k for k, a in enumerate(ql) if a < self._lo[k] or a > self._hi[k])
-            upper = bool(ql[j] > self._hi[j])
+        if dists[j] < self._margin_rad:            # one comparison decides, and it names the joint
+            upper = bool(self._hi_hard_l[j] - ql[j] < ql[j] - self._lo_hard_l[j])
             lim = float(self._hi_hard[j] if upper else self._lo_hard[j])
-            beyond = float(ql[j] - self._hi[j] if upper else self._lo[j] - ql[j])
+            beyond = float(self._margin_rad - dists[j])
             found.append(("joint_limit", {
                 "joint": self._joint_names[j], "value_rad": ql[j], "value_deg": math.degrees(ql[j]),
                 "bound": "upper" if upper else "lower", "limit_rad": lim, "limit_deg": math.degrees(lim),

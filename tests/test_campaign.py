@@ -352,3 +352,45 @@ def test_ordering_is_dhpvs_against_the_two_hpvs_only():
             ("dhpgm", "d1"): {"cs_pct": 90, "tl_m": 0.5, "ta_m2": 0.05, "cn": 1.5}}   # better than DHPVS everywhere
     got = ordering(vals, methods, ("d1",))
     assert all(got[(k, "d1")] is True for k in ("cs_pct", "tl_m", "ta_m2", "cn"))
+
+
+def test_errors_arriving_while_stopping_are_recorded_and_counted(tmp_path, monkeypatch):
+    """A run that fails after the stop began is an error like any other: recorded and counted."""
+    import twin.apps.campaign as campaign_mod
+    from twin.apps.campaign import run_runs
+    from twin.servo import StopFlag
+
+    runs = expand(parse_campaign(DOC, "tiny.yaml"))[:3]
+    stop = StopFlag()
+    answers = {runs[0].run_id: (None, "RuntimeError: first"), runs[1].run_id: (None, "RuntimeError: while stopping"),
+               runs[2].run_id: (None, None)}                          # cancelled by the stop
+
+    class FakeBackend:
+        workers, capacity = 1, 3
+
+        def __init__(self, *a):
+            self.stopped = False
+
+        def submit(self, run, out_dir):
+            return run.run_id
+
+        def wait(self, handles, timeout):
+            return handles if self.stopped else handles[:1]
+
+        def result(self, h):
+            if h == runs[0].run_id:
+                stop.set("SIGINT")                                     # the stop arrives with the first result
+            return answers[h]
+
+        def stop(self, handles):
+            self.stopped = True
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(campaign_mod, "_PoolBackend", FakeBackend)
+    rep = run_runs(tmp_path / "out", runs, runs, "h", {"name": "tiny", "kind": "campaign"}, progress=False, stop=stop)
+    assert rep.stopped_by and rep.n_errors == 2 and rep.n_done_now == 0
+    with CampaignStore.open_read(tmp_path / "out") as st:
+        errs = {r["run_id"]: r["error"] for r in st.rows("error")}
+    assert errs == {runs[0].run_id: "RuntimeError: first", runs[1].run_id: "RuntimeError: while stopping"}

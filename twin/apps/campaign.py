@@ -563,7 +563,7 @@ def run_runs(out: Path, runs: list, selected: list, h: str, meta: dict, create_m
                         if error is LOST:
                             n_lost += 1
                             bar.update(r.run_id, "LOST with its Ray worker or node (not recorded; --resume runs it)")
-                        elif error is not None and not stopping:
+                        elif error is not None:                    # also while stopping: it failed
                             store.record_error(r.run_id, r.seq, r.pose, r.difficulty, r.method, error, **extra)
                             n_err += 1
                             bar.update(r.run_id, f"ERROR {error}")

@@ -69,3 +69,24 @@ def test_flags_map_to_run_file_fields():
         "camera.width": 64, "sensor": {"preset": "ideal"}, "feature.self_mask": False}
     spec = load_run(runs_dir() / "real" / "exp1.yaml").with_fields(flag_changes(self_mask=False))
     assert spec.feature.self_mask is False
+
+
+def test_one_outcome_grouping_for_replay_and_ensemble():
+    """The replay table's agreement and the ensemble report's classes group every finished run
+    alike: a violation is a violation, else the CS criterion decides 'converged' (also for a run
+    that ended on max_iterations or degenerate with the final pose inside CS)."""
+    from types import SimpleNamespace
+
+    from twin.apps import ensemble_report
+    from twin.apps.replay import agreement
+    from twin.records import OUTCOME_GROUP, PAPER_OUTCOME_GROUP, outcome_class
+
+    assert outcome_class("max_iterations", True) == outcome_class("degenerate", True) == "converged"
+    assert outcome_class("violation", True) == "violation" and outcome_class("max_iterations", False) == "max_iterations"
+    for outcome in ("converged", "local_minimum", "max_iterations", "violation", "degenerate"):
+        for cs in (False, True):
+            cls = ensemble_report.outcome_class({"outcome": outcome, "cs": int(cs)})
+            assert cls == outcome_class(outcome, cs)
+            for paper, group in PAPER_OUTCOME_GROUP.items():
+                got = agreement({"outcome": paper}, SimpleNamespace(outcome=outcome, converged=cs))
+                assert got == ("agree" if OUTCOME_GROUP[cls] == group else "disagree"), (outcome, cs, paper)

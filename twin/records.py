@@ -32,6 +32,32 @@ OUTCOMES = ("converged", "local_minimum", "max_iterations", "violation", "degene
 
 VIOLATION_KINDS = ("joint_limit", "workspace", "self_collision", "collision")
 
+#: The classes of a finished run (:func:`outcome_class`).
+OUTCOME_CLASSES = ("converged", "violation", "local_minimum", "max_iterations", "degenerate")
+#: Class -> the paper's outcome groups: converged; violation; failed without a limit.
+OUTCOME_GROUP = {"converged": "converged", "violation": "violation", "local_minimum": "failed",
+                 "max_iterations": "failed", "degenerate": "failed"}
+#: The paper's reported outcomes -> the same groups ('diverged' and 'local_minimum': failed).
+PAPER_OUTCOME_GROUP = {"converged": "converged", "violation": "violation", "local_minimum": "failed",
+                       "diverged": "failed"}
+
+
+def outcome_class(outcome: str, converged: bool) -> str:
+    """The class of a finished run from its servo ``outcome`` and ``converged`` (the paper's CS
+    criterion on the final pose: < 1 cm and < 1 deg).
+
+    A violation is a violation, whatever the final pose. Otherwise CS decides: a run whose final
+    pose meets CS is 'converged' however it stopped (also 'max_iterations' or 'degenerate'), and
+    one that does not keeps how it stopped ('local_minimum', 'max_iterations', 'degenerate'; an
+    outcome 'converged' without CS, which the servo never writes, counts as 'local_minimum').
+    Unfinished outcomes ('interrupted', 'error', 'incomplete') are returned unchanged: no class.
+    """
+    if outcome == "violation":
+        return "violation"
+    if converged:
+        return "converged"
+    return "local_minimum" if outcome == "converged" else outcome
+
 
 class RecordError(ValueError):
     """A record (summary.json, a campaign row) does not follow its schema."""

@@ -3,11 +3,12 @@ beside the paper, and which unknown moves them most. Writes ``DIR/ensemble.md``,
 ``sensitivity.csv``, ``runs.csv``, ``outcomes.png`` and ``sensitivity*.png``; returns the summary
 the ensemble prints when it ends.
 
-Outcome of a run (one class each): ``violation`` (an arm or cell limit stopped it, by kind), else
-``converged`` (the paper's CS criterion: < 1 cm and < 1 deg at the end), else how it stopped:
-``local_minimum``, ``max_iterations`` or ``degenerate``. The paper's outcomes group the classes as
-the replay table does: converged; violation; failed without a limit (its 'local_minimum', the
-twin's local_minimum / max_iterations / degenerate).
+Outcome of a run (one class each, :func:`twin.records.outcome_class`): ``violation`` (an arm or
+cell limit stopped it, by kind), else ``converged`` (the paper's CS criterion: < 1 cm and < 1 deg
+at the end), else how it stopped: ``local_minimum``, ``max_iterations`` or ``degenerate``. The
+paper's outcomes group the classes as the replay table does (:data:`twin.records.OUTCOME_GROUP`):
+converged; violation; failed without a limit (its 'local_minimum', the twin's local_minimum /
+max_iterations / degenerate).
 
 Per cell: P(class) = k / n over the cell's samples with a 95 % Wilson interval; the paper's outcome
 and its probability; the modal class; quantiles of the final error among converged runs. Over the
@@ -40,15 +41,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from twin import records
 from twin.apps.table import BASELINES, LABELS
+from twin.records import OUTCOME_CLASSES, OUTCOME_GROUP, PAPER_OUTCOME_GROUP
 from twin.rundir import write_text
 from twin.uncertainty import Unknowns, correlation_ratio, parse_unknowns, permutation_p, wilson
 
-CLASSES = ("converged", "violation", "local_minimum", "max_iterations", "degenerate")
-#: the paper's outcomes -> groups of classes.
-PAPER_GROUP = {"converged": "converged", "violation": "violation", "local_minimum": "failed", "diverged": "failed"}
-GROUP_OF = {"converged": "converged", "violation": "violation", "local_minimum": "failed", "max_iterations": "failed",
-            "degenerate": "failed"}
 GROUPS = ("converged", "violation", "failed")
 N_PERM = 2000
 MAX_BINS = 4
@@ -57,12 +55,8 @@ COLORS = {"converged": "tab:green", "violation": "tab:red", "local_minimum": "ta
 
 
 def outcome_class(row) -> str:
-    """The run's class (module docstring)."""
-    if row["outcome"] == "violation":
-        return "violation"
-    if row["cs"]:
-        return "converged"
-    return row["outcome"] if row["outcome"] in CLASSES else "degenerate"
+    """The run's class (:func:`twin.records.outcome_class` of its outcome and CS)."""
+    return records.outcome_class(row["outcome"], bool(row["cs"]))
 
 
 def _p(k: int, n: int) -> str:
@@ -110,16 +104,16 @@ class Cell:
     def group_counts(self) -> dict:
         g = {x: 0 for x in GROUPS}
         for c in self.classes():
-            g[GROUP_OF[c]] += 1
+            g[OUTCOME_GROUP[c]] += 1
         return g
 
     def k_paper(self) -> int | None:
-        return None if self.paper is None else self.group_counts()[PAPER_GROUP[self.paper]]
+        return None if self.paper is None else self.group_counts()[PAPER_OUTCOME_GROUP[self.paper]]
 
     def modal(self) -> list[str]:
-        counts = {c: self.count(c) for c in CLASSES}
+        counts = {c: self.count(c) for c in OUTCOME_CLASSES}
         top = max(counts.values()) if counts else 0
-        return [c for c in CLASSES if counts[c] == top and top > 0]
+        return [c for c in OUTCOME_CLASSES if counts[c] == top and top > 0]
 
     def modal_groups(self) -> list[str]:
         g = self.group_counts()
@@ -262,8 +256,8 @@ def paper_summary(cells: list[Cell]) -> tuple[str, dict]:
     rep = [c for c in cells if c.paper is not None and c.n]
     if not rep:
         return "No cell with a paper outcome has a finished run yet.", {}
-    strict = sum(1 for c in rep if c.modal_groups() == [PAPER_GROUP[c.paper]])
-    tied = sum(1 for c in rep if PAPER_GROUP[c.paper] in c.modal_groups() and len(c.modal_groups()) > 1)
+    strict = sum(1 for c in rep if c.modal_groups() == [PAPER_OUTCOME_GROUP[c.paper]])
+    tied = sum(1 for c in rep if PAPER_OUTCOME_GROUP[c.paper] in c.modal_groups() and len(c.modal_groups()) > 1)
     probs = [c.k_paper() / c.n for c in rep]
     zeros = [c.label for c in rep if c.k_paper() == 0]
     raw = -math.inf if zeros else float(sum(math.log(p) for p in probs))
@@ -390,14 +384,14 @@ def _csv_cells(cells: list[Cell], replay: bool) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     head = ["cell", "n"]
-    for c in CLASSES:
+    for c in OUTCOME_CLASSES:
         head += [f"p_{c}", f"p_{c}_lo", f"p_{c}_hi"]
     head += ["violation_kinds", "paper", "p_paper", "p_paper_lo", "p_paper_hi", "paper_cs", "modal",
              "final_t_mm_median_converged", "final_r_deg_median_converged"]
     w.writerow(head)
     for c in cells:
         row = [c.label, c.n]
-        for cls in CLASSES:
+        for cls in OUTCOME_CLASSES:
             k = c.count(cls)
             lo, hi = wilson(k, c.n)
             row += [f"{k / c.n:.6g}" if c.n else "", f"{lo:.6g}", f"{hi:.6g}"]
@@ -448,7 +442,7 @@ def outcomes_figure(path: Path, cells: list[Cell], replay: bool) -> None:
     ys = np.arange(len(cells))[::-1]
     for y, c in zip(ys, cells):
         left = 0.0
-        for cls in CLASSES:
+        for cls in OUTCOME_CLASSES:
             p = c.count(cls) / c.n if c.n else 0.0
             if p > 0:
                 ax.barh(y, p, left=left, color=COLORS[cls], edgecolor="white", lw=0.5)
@@ -460,8 +454,8 @@ def outcomes_figure(path: Path, cells: list[Cell], replay: bool) -> None:
     ax.set_yticks(ys, [f"{c.label} (n={c.n})" for c in cells], fontsize=7)
     ax.set_xlim(0, 1.25 if replay else 1.0)
     ax.set_xlabel("probability over the samples" + ("" if replay else " (black tick: the paper's CS)"))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[c]) for c in CLASSES]
-    ax.legend(handles, CLASSES, fontsize=7, ncol=5, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[c]) for c in OUTCOME_CLASSES]
+    ax.legend(handles, OUTCOME_CLASSES, fontsize=7, ncol=5, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from twin.records import PoseError, RunSummary
+from twin.records import OUTCOME_GROUP, PAPER_OUTCOME_GROUP, PoseError, RunSummary, outcome_class
 from twin.rundir import make_dir, write_text
 from twin.runfile import RunFileError, load_run, parse_run, runs_dir
 from twin.servo import StopFlag, stop_on_signals
@@ -34,18 +34,12 @@ def resolve_runs(which: str) -> list[Path]:
 
 
 def agreement(paper: dict | None, summary: RunSummary) -> str:
-    """'agree' / 'disagree' / 'n/a' (paper did not report the cell)."""
+    """'agree' / 'disagree' / 'n/a' (paper did not report the cell): the twin's outcome class and
+    the paper's outcome in the same group (:func:`twin.records.outcome_class`)."""
     if not paper:
         return "n/a"
-    twin = summary.outcome
-    p = paper["outcome"]
-    if p == "converged":
-        ok = summary.converged and twin in ("converged", "max_iterations")
-    elif p == "violation":
-        ok = twin == "violation"
-    else:  # local_minimum / diverged: the twin failed without a limit
-        ok = (not summary.converged) and twin in ("local_minimum", "max_iterations", "degenerate")
-    return "agree" if ok else "disagree"
+    cls = outcome_class(summary.outcome, summary.converged)
+    return "agree" if OUTCOME_GROUP.get(cls) == PAPER_OUTCOME_GROUP.get(paper["outcome"]) is not None else "disagree"
 
 
 def _fmt_err(e) -> str:

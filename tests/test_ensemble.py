@@ -344,3 +344,28 @@ def test_report_tables_with_only_seeds_or_no_variation():
     assert sens[seeds.key] == [] and sens[same.key][0].eta2 == 0.0
     text = ranking_table([seeds, same], sens)
     assert "only seeds vary" in text and "every sample converged" in text
+
+
+def test_table1_has_one_cs_definition_and_twin_tables_means():
+    """Ensemble Table I: pooled CS and CS per pose set both count the paper's CS criterion (the
+    ``cs`` column: final error < 1 cm and < 1 deg, also for a run a violation stopped), and TL / TA
+    / CN are twin table's means."""
+    from twin.apps.ensemble_report import Cell, table1
+    from twin.apps.table import aggregate
+    from twin.uncertainty import parse_unknowns
+
+    def row(sample, outcome, cs, tl):
+        return {"run_id": f"r{sample}{tl}", "sample": sample, "method": "dhpvs", "difficulty": "d1",
+                "outcome": outcome, "cs": cs, "violation_kind": "collision" if outcome == "violation" else None,
+                "tl_m": tl, "ta_m2": tl / 10, "cn_mean": 3.0 + tl, "cn_start": 4.0}
+
+    rows = [row(1, "violation", 1, 0.5), row(1, "converged", 1, 0.4),
+            row(2, "local_minimum", 0, 0.9), row(2, "max_iterations", 1, float("nan"))]
+    cell = Cell(("dhpvs", "d1"), "dhpvs d1", parse_unknowns({"campaign.seed": "seed"}, source="t"), paper_cs=75.0,
+                rows=rows)
+    line = next(ln for ln in table1([cell], ["dhpvs"], ["d1"]).splitlines() if ln.startswith("| DHPVS"))
+    cols = [c.strip() for c in line.strip("|").split("|")]
+    agg = aggregate(rows, ["dhpvs"], ["d1"])[("dhpvs", "d1")]
+    assert agg["cs_pct"] == 75.0
+    assert cols[3].startswith("75 [") and cols[4] == "75 (50–100)" and cols[6] == "1/2"
+    assert cols[7:] == [f"{agg['tl_m']:.3g}", f"{agg['ta_m2']:.3g}", f"{agg['cn']:.3g}"]

@@ -42,7 +42,7 @@ import click
 import numpy as np
 
 from twin import records
-from twin.apps.table import BASELINES, LABELS
+from twin.apps.table import BASELINES, LABELS, aggregate
 from twin.records import OUTCOME_CLASSES, OUTCOME_GROUP, PAPER_OUTCOME_GROUP
 from twin.rundir import write_text
 from twin.uncertainty import Unknowns, correlation_ratio, parse_unknowns, permutation_p, wilson
@@ -341,6 +341,9 @@ def pose_set_cs(cell: Cell) -> dict:
 
 
 def table1(cells: list[Cell], methods, difficulties) -> str:
+    """Table I over the ensemble's pose sets. CS is the paper's criterion (final error < 1 cm and
+    < 1 deg: the ``cs`` column, a run a violation stopped included, as `twin table` counts it),
+    pooled and per pose set; TL, TA and CN are `twin table`'s means over all runs of the cell."""
     lines = ["| method | d | runs | CS pooled % [95 % Wilson] | CS over pose sets: median (min–max) | paper CS | "
              "pose sets with CS ≥ paper's | TL (m) | TA (m²) | CN |", "|---|---|---|---|---|---|---|---|---|---|"]
     by = {c.key: c for c in cells}
@@ -349,19 +352,19 @@ def table1(cells: list[Cell], methods, difficulties) -> str:
             c = by.get((m, d))
             if c is None or c.n == 0:
                 continue
-            k = c.count("converged")
+            a = aggregate(c.rows, [m], [d])[(m, d)]
+            k = a["n_cs"]
             lo, hi = wilson(k, c.n)
             cs = np.array(list(pose_set_cs(c).values()))
             ge = "–" if c.paper_cs is None else f"{int((cs >= c.paper_cs - 1e-9).sum())}/{cs.size}"
 
-            def mean(col):
-                xs = [r[col] for r in c.rows if r[col] is not None and math.isfinite(r[col])]
-                return f"{np.mean(xs):.3g}" if xs else "–"
+            def mean(key):
+                return "–" if a[key] is None else f"{a[key]:.3g}"
 
             lines.append(f"| {LABELS.get(m, m)} | {d} | {c.n} | {100 * k / c.n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] | "
                          f"{np.median(cs):.0f} ({cs.min():.0f}–{cs.max():.0f}) | "
                          f"{'–' if c.paper_cs is None else f'{c.paper_cs:g}'} | {ge} | {mean('tl_m')} | "
-                         f"{mean('ta_m2')} | {mean('cn_mean')} |")
+                         f"{mean('ta_m2')} | {mean('cn')} |")
     lines.append("")
     lines.append("Does DHPVS converge at least as often as both HPVS (the paper's CS ordering) in each pose set?")
     lines.append("")

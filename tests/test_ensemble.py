@@ -369,3 +369,32 @@ def test_table1_has_one_cs_definition_and_twin_tables_means():
     assert agg["cs_pct"] == 75.0
     assert cols[3].startswith("75 [") and cols[4] == "75 (50–100)" and cols[6] == "1/2"
     assert cols[7:] == [f"{agg['tl_m']:.3g}", f"{agg['ta_m2']:.3g}", f"{agg['cn']:.3g}"]
+
+
+@pytest.mark.parametrize("command", ["campaign", "replay"])
+def test_ctrl_c_while_writing_the_report_says_so(tmp_path, monkeypatch, command):
+    """Ctrl-C after the runs, while the ensemble's report is written: the message says that (and
+    how to write the report), not that no run started; exit code 130."""
+    from click.testing import CliRunner
+
+    import twin.apps.campaign as campaign_mod
+    import twin.apps.ensemble as ensemble_mod
+    import twin.apps.ensemble_report as report_mod
+    from twin.apps.campaign import CampaignReport
+    from twin.cli import cli
+
+    out = tmp_path / "ens"
+    rep = CampaignReport(out_dir=str(out), n_runs=2, n_selected=2, n_done_before=0, n_done_now=2, n_errors=0,
+                         n_remaining=0, wall_time_s=1.0, runs_per_min=120.0, workers=1, backend="pool")
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(campaign_mod, "campaign_ensemble", lambda *a, **kw: rep)
+    monkeypatch.setattr(ensemble_mod, "replay_ensemble", lambda *a, **kw: rep)
+    monkeypatch.setattr(report_mod, "build_report", interrupted)
+    args = (["campaign", str(REPO / "runs/sim/table1-small.yaml")] if command == "campaign" else ["replay", "1"])
+    res = CliRunner().invoke(cli, args + ["--ensemble", "2", "--out", str(out)])
+    assert res.exit_code == 130, res.output
+    assert "before any run started" not in res.output
+    assert "while writing the report" in res.output and f"twin ensemble-report {out}" in res.output

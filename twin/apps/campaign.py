@@ -689,6 +689,15 @@ def finish_ensemble(rep, out, png: bool = True) -> int | None:
     return exit_status(rep)
 
 
+def interrupted_message(rep) -> str:
+    """What a Ctrl-C outside the runs' own stop stopped: the start (``rep`` None: no report yet,
+    nothing ran) or the ensemble's report, written after every run was recorded."""
+    if rep is None:
+        return "interrupted before any run started"
+    return (f"interrupted while writing the report; the runs are recorded in {rep.out_dir}: "
+            f"write the report with twin ensemble-report {rep.out_dir}")
+
+
 # ---------------------------------------------------------------------------------- CLI
 @click.command()
 @click.argument("config", type=click.Path(dir_okay=False))
@@ -715,21 +724,13 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
         fail(f"{'--limit' if limit is not None else '--dry-run'}: not with --ensemble")
     if ensemble_k is None and (seed or record):
         fail(f"{'--seed' if seed else '--record'}: only with --ensemble K")
-    if ensemble_k is not None:
-        try:
+    rep = None
+    try:
+        if ensemble_k is not None:
             rep = campaign_ensemble(config, ensemble_k, out, seed=seed, width=width, workers=workers, ray=ray_address,
                                     resume=resume, record=record)
             code = finish_ensemble(rep, rep.out_dir)
-        except (CampaignError, CampaignStoreError, *input_errors()) as exc:
-            fail(str(exc))
-        except KeyboardInterrupt:
-            click.echo("interrupted before any run started", err=True)
-            sys.exit(130)
-        if code:
-            sys.exit(code)
-        return
-    try:
-        if dry_run:
+        elif dry_run:
             spec = load_campaign(config)
             runs = expand(spec, width)
             def f(v):
@@ -742,13 +743,16 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
                 click.echo(f"{r.run_id:<18}  {f(dp.t_m)}  {f(dp.thetau_deg)}  {f(d.t_m)}  {f(d.thetau_deg)}")
             click.echo(f"config hash {config_hash(spec, width)}")
             return
-        rep = run_campaign(config, out=out, workers=workers, width=width, limit=limit, resume=resume, ray=ray_address)
+        else:
+            rep = run_campaign(config, out=out, workers=workers, width=width, limit=limit, resume=resume,
+                               ray=ray_address)
     except (CampaignError, CampaignStoreError, *input_errors()) as exc:
         fail(str(exc))
-    except KeyboardInterrupt:  # while expanding or starting the workers: nothing ran yet
-        click.echo("interrupted before any run started", err=True)
+    except KeyboardInterrupt:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
+        click.echo(interrupted_message(rep), err=True)
         sys.exit(130)
-    click.echo(report_line(rep))
-    code = exit_status(rep)
-    if code is not None:
+    if ensemble_k is None:
+        click.echo(report_line(rep))
+        code = exit_status(rep)
+    if code:
         sys.exit(code)

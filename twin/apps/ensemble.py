@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.apps.campaign import (ENSEMBLE_VERSION, CampaignRun, EnsembleError, check_k, check_options, finish_ensemble,
-                                run_runs)
+                                interrupted_message, run_runs)
 from twin.runfile import RunSpec, load_run
 from twin.uncertainty import DESIGN_VERSION, Unknowns
 
@@ -105,15 +105,16 @@ def ensemble_main(which, method, width, max_iter, out, preset, seed, renderer, k
 
     specs = load_specs(which, flag_changes(width, max_iter, preset, renderer=renderer, self_mask=self_mask))  # --seed: the ensemble's
     out = Path(out) if out is not None else Path("out") / "ensemble" / "replay"
+    rep = None
     try:
         rep = replay_ensemble(specs, k, out, seed=seed, method=method, workers=workers, ray=ray, resume=resume,
                               record=record, progress=progress)
-    except KeyboardInterrupt:  # while expanding or starting the workers: nothing ran yet
+        return finish_ensemble(rep, out)
+    except KeyboardInterrupt:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
         import click
 
-        click.echo("interrupted before any run started", err=True)
+        click.echo(interrupted_message(rep), err=True)
         return 130
-    return finish_ensemble(rep, out)
 
 
 def load_specs(which: str, changes: dict) -> list[RunSpec]:

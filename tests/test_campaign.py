@@ -394,3 +394,22 @@ def test_errors_arriving_while_stopping_are_recorded_and_counted(tmp_path, monke
     with CampaignStore.open_read(tmp_path / "out") as st:
         errs = {r["run_id"]: r["error"] for r in st.rows("error")}
     assert errs == {runs[0].run_id: "RuntimeError: first", runs[1].run_id: "RuntimeError: while stopping"}
+
+
+def test_pose_sampling_weights_boxes_by_their_volume_inside_the_height_band():
+    """Desired poses are uniform over the free space inside poses.height_m: a box is chosen with
+    probability ∝ its volume clipped to the band (a box wholly outside the band never)."""
+    import dataclasses
+
+    from twin.apps.campaign import _FreeSpace, sample_poses
+
+    spec = parse_campaign(dict(DOC, n_poses=400), "tiny.yaml")
+    spec = dataclasses.replace(spec, poses=dataclasses.replace(spec.poses, min_separation_m=0.0))
+    tall = ([0.0, 0.0, 0.0], [1.0, 1.0, 10.0])       # 10 m³, 1 m³ inside the 1-2 m band
+    flat = ([2.0, 0.0, 1.0], [3.0, 1.0, 2.0])        # 1 m³, all inside
+    above = ([4.0, 0.0, 3.0], [9.0, 9.0, 9.0])       # 243 m³, none inside
+    space = _FreeSpace([tall, flat, above], ([-10.0] * 3, [20.0] * 3), lambda p: 5.0)
+    xs = np.array([d[0] for d, _ in sample_poses(spec, space)])
+    assert np.all(xs < 3.0)                                              # never in the box above the band
+    share_tall = float(np.mean(xs < 1.0))
+    assert abs(share_tall - 0.5) < 0.1, share_tall                       # 1 : 1, not 10 : 1

@@ -15,9 +15,9 @@ Expansion (:func:`expand`), from ONE ``numpy.random.Generator(PCG64(seed))`` dra
 order, independent of ``--limit`` / ``--workers`` / ``--ray``::
 
     for pose p = 1..n_poses:
-        desired pose: repeat { x, y, z uniform in a free box (box chosen with probability ∝ its
-            volume; z also limited to poses.height_m); yaw uniform in poses.yaw_deg; roll, pitch
-            uniform in ±poses.roll_pitch_deg } until the rig origin has clearance >= clearance_m
+        desired pose: repeat { x, y, z uniform in a free box clipped in z to poses.height_m (the
+            box chosen with probability ∝ its clipped volume: uniform over the free space in the
+            band); yaw uniform in poses.yaw_deg; roll, pitch uniform in ±poses.roll_pitch_deg } until the rig origin has clearance >= clearance_m
             and is >= min_separation_m from every earlier desired pose
         for difficulty d_k, k = 1..K:
             displacement: repeat { |t_i| uniform in t_range_m, |θu_i| uniform in r_range_deg,
@@ -142,8 +142,10 @@ def sample_poses(spec: CampaignSpec, space: _FreeSpace):
 
     ps = spec.poses
     rng = np.random.Generator(np.random.PCG64(spec.seed))
-    vols = np.array([float(np.prod(np.clip(hi - lo, 0, None))) for lo, hi in space.boxes])
     z_lo, z_hi = ps.height_m
+    # each box's volume inside the height band: the poses are uniform over the free space there
+    vols = np.array([float(np.prod(np.clip([hi[0] - lo[0], hi[1] - lo[1], min(hi[2], z_hi) - max(lo[2], z_lo)],
+                                           0, None))) for lo, hi in space.boxes])
     usable = [(lo, hi) for lo, hi in space.boxes if min(hi[2], z_hi) >= max(lo[2], z_lo)]
     if not usable:
         raise CampaignError(f"{spec.source}: field 'poses.height_m': {list(ps.height_m)} does not overlap any free box "

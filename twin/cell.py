@@ -58,7 +58,9 @@ class Cell:
         lenses: the lenses rendered during the run (the others come back blank).
         with_range: acquisitions carry range maps.
         self_mask: acquisitions mark in ``robot_mask`` the pixels where the arm's own links are
-            seen now or in the desired acquisition (``feature.self_mask`` on an arm run).
+            seen now or in the desired acquisition, grown by the sensor's defocus PSF (where
+            their light reaches: :meth:`twin.realism.SensorModel.spread_mask`)
+            (``feature.self_mask`` on an arm run).
         desired_robot_masks: where the arm is seen in the desired acquisition (with ``self_mask``).
         describe: every setting of the world, for the run summary.
         view: what a 3D view can show (the robot model), or None.
@@ -219,10 +221,11 @@ class Cell:
         else:
             self.plant.reset(T_start)
         self.spec, self.sensor, self.T_world_desired, self.T_world_start = spec, sensor, T_des, T_start
-        self.desired_images = [a.image for a in sensor.desired(raw)]
+        desired = sensor.desired(raw)               # robot masks grown by the sensor's PSF
+        self.desired_images = [a.image for a in desired]
         self.desired_ranges = [a.range_m for a in raw] if self.with_range else None
         if self.self_mask:
-            self.desired_robot_masks = [a.robot_mask for a in raw]
+            self.desired_robot_masks = [a.robot_mask for a in desired]
 
     def scene_view(self) -> dict:
         """What a 3D view can draw of the world, as plain data built once per call:
@@ -270,7 +273,7 @@ class LensPipeline:
         B = self._B if reuse else self.sensor.lens_linear(self.lens, li)
         y, share = self.sensor.lens_finish(self.lens, B, g)
         t1 = time.perf_counter()
-        robot = li.robot_mask
+        robot = self.sensor.spread_mask(li.robot_mask)      # as SensorModel.apply passes it on
         if self.self_mask and robot is not None:
             robot = robot | self.desired_robot_mask
         terms = None
@@ -495,11 +498,12 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
             view = {"urdf_path": str(robot.visual_urdf_path), "T_world_base": np.asarray(scene.T_world_base),
                     "joint_names": list(robot.joint_names)}
         sensor = _sensor(spec, rig)
-        return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
+        desired = sensor.desired(raw)               # robot masks grown by the sensor's PSF
+        return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in desired],
                     desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
                     T_world_start=T_world_start, q_desired=None if q_star is None else np.asarray(q_star).tolist(),
                     q_start=None if q0 is None else np.asarray(q0).tolist(), lenses=lenses, with_range=with_range,
-                    self_mask=self_mask, desired_robot_masks=[a.robot_mask for a in raw] if self_mask else None,
+                    self_mask=self_mask, desired_robot_masks=[a.robot_mask for a in desired] if self_mask else None,
                     describe=describe, view=view)
     except BaseException:
         world.close()

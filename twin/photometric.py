@@ -70,11 +70,19 @@ class FeatureConfig:
 
     def exclusion_radius_px(self) -> int:
         """How far (px) an excluded pixel reaches into its neighbours' s and L: half the 7-tap
-        derivative filter plus the radius of OpenCV's pre-blur kernel (round(4 sigma))."""
-        return 3 + (int(round(4.0 * self.blur_sigma_px)) if self.blur_sigma_px > 0 else 0)
+        derivative filter plus the radius of the pre-blur kernel, the one OpenCV's GaussianBlur
+        picks for a float image when given sigma alone: size round(8 sigma + 1) | 1."""
+        return 3 + (blur_kernel_radius_px(self.blur_sigma_px) if self.blur_sigma_px > 0 else 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def blur_kernel_radius_px(sigma_px: float) -> int:
+    """Radius of the Gaussian kernel cv2.GaussianBlur uses on a float32 image for ``ksize=(0, 0)``
+    (OpenCV's createGaussianKernels: ksize = cvRound(sigma * 4 * 2 + 1) | 1; cvRound rounds half
+    to even, as Python's round)."""
+    return (int(round(8.0 * float(sigma_px) + 1.0)) | 1) // 2
 
 
 def preprocess(image: np.ndarray, blur_sigma_px: float) -> np.ndarray:

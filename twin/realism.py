@@ -14,6 +14,10 @@ Pipeline, in physical order, for lens i and frame k (``R`` the input image, DN a
     noise       Y  = E + sqrt(k * max(E, 0) + r**2) * n,   n ~ N(0, 1) per pixel
     8 bits      Y  = clip(rint(Y), 0, 255)
 
+The defocus spreads every pixel over the kernel's square: a LensImage's ``robot_mask`` (where the
+arm's own links are seen) comes back grown by that radius (:meth:`SensorModel.spread_mask`), so
+that the self-mask leaves out every pixel the arm's light reaches.
+
 g_k is the global auto-exposure gain shared by both lenses (one exposure for the rig, as the
 camera keeps its two hemispheres consistent for stitching). The first three stages are linear
 and commute; they are computed as ``g_k * B_i`` with ``B_i = G * (V_i * e_i * R)``.
@@ -395,10 +399,21 @@ class SensorModel:
             raise ValueError(f"images[{i}]: expected shape {self.shapes[i]}, got {a.shape}")
         return a
 
-    @staticmethod
-    def _outputs(originals, outs):
-        return [dataclasses.replace(o, image=y) if dataclasses.is_dataclass(o) and hasattr(o, "image") else y
+    def _outputs(self, originals, outs):
+        """The output images in the inputs' form; a LensImage's robot mask grown by :meth:`spread_mask`."""
+        return [dataclasses.replace(o, image=y, **({"robot_mask": self.spread_mask(o.robot_mask)}
+                                                   if hasattr(o, "robot_mask") else {}))
+                if dataclasses.is_dataclass(o) and hasattr(o, "image") else y
                 for o, y in zip(originals, outs)]
+
+    def spread_mask(self, mask):
+        """The pixels that a marked region of the ideal image ((H, W) bool, e.g. the robot's own
+        links) reaches in the sensor's image: ``mask`` grown by the defocus kernel's radius (the
+        separable PSF reaches a square); ``mask`` itself without defocus, None for None."""
+        if mask is None or self.psf_kernel is None:
+            return mask
+        r = len(self.psf_kernel) // 2
+        return cv2.dilate(np.asarray(mask, np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)
 
     def _scratch(self, name: str, i: int) -> np.ndarray:
         """A float32 work buffer of lens i's image shape (made once, reused by every frame)."""

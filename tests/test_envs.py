@@ -164,3 +164,30 @@ def test_a_run_file_episode_starts_at_its_start():
         assert env.run_spec.plant.desired_pose.t_m == (0.3, 0.2, 1.3)
     finally:
         env.close()
+
+
+def test_cost_and_cond_without_a_solve_and_with_the_self_mask_when_degenerate(analytic, monkeypatch):
+    """A step reads cost and cond(L) from the lenses' normal equations (no twist solved), the
+    loop's values; at a degenerate acquisition (texture-less) the cost still leaves out the robot's
+    pixels, so the reward keeps its scale."""
+    import dataclasses
+
+    from twin.control import DegenerateInteraction
+
+    env = analytic.unwrapped
+    env.reset(seed=3)
+    servo, acq = env._servo, env._acq
+    ref = servo.step([a.image for a in acq])
+    monkeypatch.setattr(servo, "step", lambda *a, **kw: pytest.fail("a solve to read cost and cond"))
+    _, _, _, _, info = env.step(np.zeros(6))
+    assert (env._measure(acq)) == (ref.cost, ref.cond)
+    monkeypatch.undo()
+
+    robot = np.zeros_like(acq[0].image, bool)
+    robot[10:30, 10:30] = True
+    flat = [dataclasses.replace(a, image=np.full_like(a.image, 90.0), robot_mask=robot) for a in acq]
+    with pytest.raises(DegenerateInteraction):
+        servo.step([a.image for a in flat], exclude=[a.robot_mask for a in flat])
+    other = [dataclasses.replace(a, image=np.where(robot, 250.0, a.image).astype(np.float32)) for a in flat]
+    masked, unmasked = env._measure(flat), env._measure([dataclasses.replace(a, robot_mask=None) for a in flat])
+    assert env._measure(other) == masked and masked[0] < unmasked[0]

@@ -205,6 +205,16 @@ class LensServo:
                          feature_ms=1e3 * (time.perf_counter() - t0), masked=keep is not None)
 
 
+def _sum_terms(terms) -> tuple:
+    """(H, g, cost, n_rows, n_pixels) summed over the lenses' :class:`LensTerms`, c1 first."""
+    H, g = terms[0].H, terms[0].g
+    cost, n_rows, n_pix = terms[0].cost, terms[0].n_rows, terms[0].n_pixels
+    for t in terms[1:]:
+        H, g = H + t.H, g + t.g
+        cost, n_rows, n_pix = cost + t.cost, n_rows + t.n_rows, n_pix + t.n_pixels
+    return H, g, cost, n_rows, n_pix
+
+
 class PhotometricServo:
     """DHPVS / HPVS control law: the feature, the desired acquisition and the law.
 
@@ -247,6 +257,14 @@ class PhotometricServo:
                  for p, i in zip(self.parts, self.feature.used)]
         return self.step_terms(terms, feature_ms=sum(t.feature_ms for t in terms))
 
+    def measure(self, images, ranges=None, exclude=None) -> tuple[float, float]:
+        """(cost, cond(L_Theta)) that :meth:`step` reports at this acquisition, without solving
+        for the twist (so also where the interaction is degenerate): the same terms, the same sums."""
+        terms = [p.terms(images[i], None if ranges is None else ranges[i], None if exclude is None else exclude[i],
+                         keep_e=False) for p, i in zip(self.parts, self.feature.used)]
+        H, _, cost, _, _ = _sum_terms(terms)
+        return cost, condition_number(H)
+
     def step_terms(self, terms, feature_ms: float = 0.0) -> ControlStep:
         """The twist from the used lenses' :class:`LensTerms` (c1 first): H = sum H_i, g = sum g_i.
         ``feature_ms``: the time this process spent on the terms (0 when render workers computed
@@ -256,11 +274,7 @@ class PhotometricServo:
             DegenerateInteraction: see :func:`solve_twist`.
         """
         t1 = time.perf_counter()
-        H, g = terms[0].H, terms[0].g
-        cost, n_rows, n_pix = terms[0].cost, terms[0].n_rows, terms[0].n_pixels
-        for t in terms[1:]:
-            H, g = H + t.H, g + t.g
-            cost, n_rows, n_pix = cost + t.cost, n_rows + t.n_rows, n_pix + t.n_pixels
+        H, g, cost, n_rows, n_pix = _sum_terms(terms)
         extra = {"excluded_fraction": 1.0 - n_rows / max(n_pix, 1)} if any(t.masked for t in terms) else {}
         e = None if any(t.e is None for t in terms) else np.concatenate([t.e for t in terms])
         cond = condition_number(H)

@@ -43,7 +43,6 @@ import numpy as np
 from gymnasium import spaces
 
 from twin import methods
-from twin.control import DegenerateInteraction, condition_number
 from twin.metrics import converged
 from twin.records import PoseError
 
@@ -152,19 +151,11 @@ class DualFisheyeServoEnv(gymnasium.Env):
         return self.cell.rig
 
     def _measure(self, acq) -> tuple[float, float]:
-        """(cost, cond(L)) of DHPVS at an acquisition, as the servo loop records them."""
-        images = [a.image for a in acq]
+        """(cost, cond(L)) of DHPVS at an acquisition, as the servo loop records them (the robot's
+        own pixels left out), without solving for a twist."""
         exclude = [a.robot_mask for a in acq]
-        try:
-            if any(m is not None for m in exclude):
-                cs = self._servo.step(images, exclude=exclude)
-            else:
-                cs = self._servo.step(images)
-            return float(cs.cost), float(cs.cond)
-        except DegenerateInteraction:
-            lin = self._servo.linearize(images)
-            e = lin.s.astype(np.float64) - self._s_star
-            return float(e @ e), condition_number((lin.LT @ lin.LT.T).astype(np.float64))
+        return self._servo.measure([a.image for a in acq],
+                                   exclude=exclude if any(m is not None for m in exclude) else None)
 
     def _obs(self) -> dict:
         obs = {"current": _u8([a.image for a in self._acq])}
@@ -204,7 +195,6 @@ class DualFisheyeServoEnv(gymnasium.Env):
         spec = cell.spec
         self._servo = methods.get("dhpvs").build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images,
                                                  spec.feature, spec.control)
-        self._s_star = self._servo.s_star.astype(np.float64)      # s*, as the servo holds it
         self._t = 0
         self._acq = cell.acquire(0)
         cost, cond = self._measure(self._acq)

@@ -144,8 +144,9 @@ def test_house_expansion_is_collision_free_and_small_is_a_prefix():
             dp = r.spec.plant.desired_pose
             Td = pose_from_tu(dp.t_m, dp.thetau_deg)
             Ts = Td @ pose_from_tu(r.spec.displacement.t_m, r.spec.displacement.thetau_deg)
-            assert space.clearance(Td[:3, 3]) >= full.poses.clearance_m
-            assert space.inside(Ts[:3, 3]) and space.clearance(Ts[:3, 3]) >= full.poses.start_clearance_m
+            # the whole camera (rig origin, body, lenses) is clear, not only the rig origin
+            assert space.rig_clearance(Td, 20.0) >= full.poses.clearance_m
+            assert space.inside(Ts[:3, 3]) and space.rig_clearance(Ts, 20.0) >= full.poses.start_clearance_m
     finally:
         space.close()
     sm = expand(small)
@@ -177,8 +178,12 @@ def test_expansion_is_deterministic_and_ordered():
 def test_displacements_follow_the_protocol():
     from twin.analytic import AnalyticBoxWorld
 
+    from twin.calib import load_rig
+    from twin.world.rig_body import box_room_clearance, camera_parts
+
     spec = parse_campaign(dict(DOC, n_poses=6), "tiny.yaml")
     world = AnalyticBoxWorld(seed=1)
+    parts = camera_parts(load_rig().T_flange_camera)
     for r in expand(spec)[::3]:
         d = next(x for x in spec.difficulties if x.name == r.difficulty)
         t, u = np.abs(r.spec.displacement.t_m), np.abs(r.spec.displacement.thetau_deg)
@@ -188,6 +193,9 @@ def test_displacements_follow_the_protocol():
         Td = pose_from_tu(dp.t_m, dp.thetau_deg)
         Ts = Td @ pose_from_tu(r.spec.displacement.t_m, r.spec.displacement.thetau_deg)
         assert world.contains(Td[:3, 3], 0.8) and world.contains(Ts[:3, 3], 0.3)
+        # ... and so is the whole camera (rig origin, body, lenses)
+        assert box_room_clearance(parts, Td, world.lo, world.hi) >= 0.8
+        assert box_room_clearance(parts, Ts, world.lo, world.hi) >= 0.3
         assert 1.0 <= Td[2, 3] <= 2.0
         assert r.spec.plant.kind == "free" and r.spec.scene.name == "analytic" and r.spec.feature == FeatureConfig()
 
@@ -202,7 +210,7 @@ def test_campaign_with_two_workers_fills_the_database(reference):
     assert [r["run_id"] for r in rows] == meta["run_order"] and len(rows) == N_RUNS
     assert meta["config_hash"] == config_hash(load_campaign(cfg))
     for r in rows:
-        assert r["status"] == "done" and r["outcome"] in ("converged", "local_minimum", "max_iterations")
+        assert r["status"] == "done" and r["outcome"] in ("converged", "local_minimum", "max_iterations", "violation")
         assert r["tl_m"] > 0 and r["ta_m2"] >= 0 and r["cn_start"] >= 1 and r["cn_mean"] >= 1
         assert (out / "runs" / r["run_id"] / "trace.npz").exists()
     by = {(r["method"], r["difficulty"]): [] for r in rows}
@@ -408,7 +416,7 @@ def test_pose_sampling_weights_boxes_by_their_volume_inside_the_height_band():
     tall = ([0.0, 0.0, 0.0], [1.0, 1.0, 10.0])       # 10 m³, 1 m³ inside the 1-2 m band
     flat = ([2.0, 0.0, 1.0], [3.0, 1.0, 2.0])        # 1 m³, all inside
     above = ([4.0, 0.0, 3.0], [9.0, 9.0, 9.0])       # 243 m³, none inside
-    space = _FreeSpace([tall, flat, above], ([-10.0] * 3, [20.0] * 3), lambda p: 5.0)
+    space = _FreeSpace([tall, flat, above], ([-10.0] * 3, [20.0] * 3), lambda p: 5.0, lambda T, d: 5.0)
     xs = np.array([d[0] for d, _ in sample_poses(spec, space)])
     assert np.all(xs < 3.0)                                              # never in the box above the band
     share_tall = float(np.mean(xs < 1.0))

@@ -70,6 +70,28 @@ def test_free_flying_plant_cell_box():
     np.testing.assert_array_equal(again.T_world_rig, T)
 
 
+def test_free_flying_plant_stops_where_its_body_meets_an_obstacle():
+    """With the world layer's checker the free rig's own body (here: a plane 0.25 m ahead of the
+    rig origin) is a collision violation at its margin, reported in the margins on the way."""
+    class Plane:
+        def closest(self, T):
+            return 0.25 - float(T[0, 3]), "lens_c1", "cabinet"
+
+    plant = FreeFlyingPlant(np.eye(4), cell_box_min=(-1, -1, -1), cell_box_max=(1, 1, 1), collision=Plane(),
+                            collision_margin_m=0.005)
+    v = np.array([0.9, 0, 0, 0, 0, 0])                     # 3 cm per frame
+    for i in range(20):
+        res = plant.step(v, DT, i)
+        if res.violation:
+            break
+        assert res.margins["env_distance_m"] >= 0.005 and res.margins["env_object"] == "cabinet"
+    assert res.violation.kind == "collision" and res.violation.iteration == 8
+    assert res.violation.detail == {"link": "lens_c1", "object": "cabinet", "distance_m": pytest.approx(0.25 - 0.27),
+                                    "margin_m": 0.005}
+    assert "collision: lens_c1 with cabinet" in res.violation.message()
+    np.testing.assert_array_equal(plant.step(v, DT, i + 1).T_world_rig, res.T_world_rig)
+
+
 @pytest.mark.parametrize("mode,tol", [("kinematic", 0.02), ("physics", 0.05)])
 def test_arm_realizes_the_commanded_twist(robot, mode, tol):
     """One frame from rest and three more frames of the same twist, at the ready pose.

@@ -23,7 +23,7 @@ from twin.validate import FieldError, InputError, choice, from_mapping, keys, lo
 from twin.yamlio import read_yaml
 
 #: bump when the expansion algorithm changes (part of the config hash: old results are not resumed).
-SAMPLER_VERSION = "twin-campaign-sampler/1"
+SAMPLER_VERSION = "twin-campaign-sampler/2"
 #: Table I values as printed in the paper: CS (%), TL, TA, CN (see twin/apps/table.py on units).
 PAPER_METRICS = ("cs", "tl", "ta", "cn")
 #: Run-file sections a campaign's ``run`` may hold (``calib`` is the run file's camera.calib).
@@ -52,9 +52,12 @@ class PoseSampling:
 
     Attributes:
         height_m: range of the rig origin's height (world z) of desired poses (m).
-        clearance_m: desired pose: rig origin this far from every obstacle (m).
-        start_clearance_m: start pose: this far from every obstacle, inside the scene's bounds (m).
-        path_clearance_m: and the straight line start -> desired this far (m); None: not checked.
+        clearance_m: desired pose: the whole camera (rig origin, body, lenses) this far from every
+            obstacle (m).
+        start_clearance_m: start pose: the whole camera this far from every obstacle, the rig origin
+            inside the scene's bounds (m).
+        path_clearance_m: and the rig origin's straight line start -> desired this far (m); None:
+            not checked.
         min_separation_m: desired poses at least this far apart (m).
         yaw_deg: range of the yaw about world z (deg).
         roll_pitch_deg: roll and pitch uniform in +- this (deg).

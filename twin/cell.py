@@ -204,7 +204,7 @@ class Cell:
             if isinstance(self.world, AnalyticWorld):
                 _check_analytic_poses(spec, self.world.room, T_des, T_start, self.rig)
             else:
-                _check_free_poses(spec, self.scene, T_des, T_start)
+                _check_free_poses(spec, self.scene, T_des, T_start, self.plant.collision)
         sensor = _sensor(spec, self.rig)
         if self.offloaded:
             self.world.renderer.install([None] * len(self.rig.cameras))
@@ -380,17 +380,20 @@ def _check_analytic_poses(spec, room, T_world_desired, T_world_start, rig) -> No
                              f"{margin - 0.05:.2f} m from the rig origin)")
 
 
-def _check_free_poses(spec, scene, T_world_desired, T_world_start) -> None:
-    """A free rig's desired and start poses inside the cell box, clear of every obstacle."""
+def _check_free_poses(spec, scene, T_world_desired, T_world_start, rig_collision) -> None:
+    """A free rig's desired and start poses: the rig origin inside the cell box, the whole camera
+    (rig origin, camera body, lenses: :class:`twin.world.rig_body.RigCollision`) at least
+    FREE_CLEARANCE_M from every obstacle."""
     box = scene.cell_box
     for name, T in (("desired", T_world_desired), ("start", T_world_start)):
         p = T[:3, 3]
         if np.any(p < box[0]) or np.any(p > box[1]):
             raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is outside the cell "
                              f"box of scene '{spec.scene.name}' {np.asarray(box).round(3).tolist()}")
-        if scene.clearance(p) < FREE_CLEARANCE_M:
-            raise StartError(f"{spec.source}: the {name} rig pose {np.round(p, 3).tolist()} is inside or "
-                             f"within {100 * FREE_CLEARANCE_M:g} cm of an obstacle of scene '{spec.scene.name}'")
+        part, d, ob = min(rig_collision.distances(T, FREE_CLEARANCE_M), key=lambda x: x[1])
+        if d < FREE_CLEARANCE_M:
+            raise StartError(f"{spec.source}: at the {name} rig pose {np.round(p, 3).tolist()} the camera ({part}) is "
+                             f"inside or within {100 * FREE_CLEARANCE_M:g} cm of '{ob}' of scene '{spec.scene.name}'")
 
 
 def _check_gl(spec):
@@ -479,9 +482,13 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
                 raise StartError(f"{spec.source}: the start configuration violates a limit: {res.violation.message()}")
             T_world_start = plant.rig_pose()  # IK-exact to 0.1 mm / 0.01 deg
         else:
+            from twin.world.rig_body import RigCollision, camera_parts
+
             box = scene.cell_box
-            _check_free_poses(spec, scene, T_world_desired, T_world_start)
-            plant = FreeFlyingPlant(T_world_start, box[0], box[1])
+            rig_collision = RigCollision(scene, camera_parts(rig.T_flange_camera), spec.safety.query_distance_m)
+            _check_free_poses(spec, scene, T_world_desired, T_world_start, rig_collision)
+            plant = FreeFlyingPlant(T_world_start, box[0], box[1], collision=rig_collision,
+                                    collision_margin_m=spec.safety.env_collision_margin_m)
 
         describe = {
             "scene": scene.describe(),

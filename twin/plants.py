@@ -5,7 +5,8 @@ expressed in the rig frame, linear part first, twin/geometry.py) and a frame per
 and returns a :class:`StepResult`: the new rig pose, or the violation that stopped it.
 
     * :class:`FreeFlyingPlant`: the camera alone, as in the paper's simulation protocol (Sec. IV):
-      ``T_world_rig <- T_world_rig @ se3_exp(v_rig * dt)``, exact.
+      ``T_world_rig <- T_world_rig @ se3_exp(v_rig * dt)``, exact; it stops at the cell box and,
+      given the world layer's checker, where its own body comes too close to an obstacle.
     * :class:`ArmPlant`: the A0509 in PyBullet (twin.world.robot.A0509): rig twist -> world twist ->
       joint velocities by damped least squares -> velocity motors (physics, 240 Hz) or joint resets
       (kinematic), with every limit of twin.safety checked after every substep.
@@ -77,13 +78,25 @@ class FreeFlyingPlant:
         T_world_rig0: initial rig pose.
         cell_box_min, cell_box_max: optional world-frame bounds of the rig origin; leaving them is a
             ``workspace`` violation (detail: bound and excess), after which the plant does not move.
+        collision: optional checker of the camera's own body against the scene, built once by the
+            world layer (:class:`twin.world.rig_body.RigCollision`): ``closest(T_world_rig)`` ->
+            (distance m, part, obstacle), (inf, None, None) when nothing is near. A part (the rig
+            origin, the camera body, a lens) closer than ``collision_margin_m`` to an obstacle is a
+            ``collision`` violation (detail: link = the part, object, distance_m, margin_m).
+        collision_margin_m: that margin (m).
+
+    Attributes:
+        collision: the checker given (None: the cell box only).
     """
 
-    def __init__(self, T_world_rig0, cell_box_min=None, cell_box_max=None):
+    def __init__(self, T_world_rig0, cell_box_min=None, cell_box_max=None, collision=None,
+                 collision_margin_m: float = 0.005):
         if (cell_box_min is None) != (cell_box_max is None):
             raise ValueError("cell_box_min and cell_box_max must be given together")
         self._box_lo = None if cell_box_min is None else np.asarray(cell_box_min, float)
         self._box_hi = None if cell_box_max is None else np.asarray(cell_box_max, float)
+        self.collision, self._collision_margin = collision, float(collision_margin_m)
+        self._closest = (math.inf, None, None)
         self.reset(T_world_rig0)
 
     def reset(self, T_world_rig) -> None:
@@ -104,10 +117,14 @@ class FreeFlyingPlant:
     def _compute_margins(self) -> dict:
         mg = empty_margins()
         mg["cell_box_margin_m"], mg["cell_box_bound"] = cell_box_margin(self._T[:3, 3], self._box_lo, self._box_hi)
+        if self.collision is not None:
+            self._closest = d, part, ob = self.collision.closest(self._T)
+            mg["env_distance_m"], mg["env_link"], mg["env_object"] = d, part, ob
         return mg
 
     def step(self, v_rig, dt: float = 1.0 / 30.0, iteration: int = 0) -> StepResult:
-        """T_world_rig <- T_world_rig @ se3_exp(v_rig * dt) (exact), then the cell-box check."""
+        """T_world_rig <- T_world_rig @ se3_exp(v_rig * dt) (exact), then the cell-box check and the
+        camera body's collision check."""
         if self._violation is None:
             self._T = self._T @ se3_exp(np.asarray(v_rig, dtype=float) * float(dt))
             self._time += float(dt)
@@ -115,6 +132,12 @@ class FreeFlyingPlant:
             if self._box_lo is not None:
                 self._violation = Violation.cell_box(self._T[:3, 3], self._box_lo, self._box_hi, iteration, self._time,
                                                      T_world_flange=self._T.tolist())
+            d, part, ob = self._closest
+            if self._violation is None and self.collision is not None and d < self._collision_margin:
+                self._violation = Violation(kind="collision", iteration=int(iteration), time=self._time,
+                                            detail={"link": part, "object": ob, "distance_m": float(d),
+                                                    "margin_m": self._collision_margin},
+                                            q=None, T_world_flange=self._T.tolist())
         return StepResult(self._T.copy(), None, self._violation, dict(self._margins), time=self._time)
 
 

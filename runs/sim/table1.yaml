@@ -16,9 +16,9 @@ seed: 2023                  # the campaign's one generator: same file + seed -> 
 
 poses:
   height_m: [1.1, 1.5]      # rig-origin height (world z; house free boxes: 1.1-1.9, shell 0-2.6): room for d3 up and down
-  clearance_m: 0.5          # desired pose: rig origin >= 0.5 m from every obstacle (lens centres are ~0.17 m from it)
-  start_clearance_m: 0.3    # start pose: inside the scene (cell box) and >= 0.3 m from every obstacle, else redrawn
-  path_clearance_m: 0.25    # and the straight line start -> desired keeps >= 0.25 m (no wall in between); null = off
+  clearance_m: 0.5          # desired pose: the whole camera (rig origin, body, lenses) >= 0.5 m from every obstacle
+  start_clearance_m: 0.3    # start pose: rig origin in the scene (cell box), whole camera >= 0.3 m from every obstacle
+  path_clearance_m: 0.25    # and the rig origin's straight line start -> desired keeps >= 0.25 m; null = off
   min_separation_m: 0.8     # desired poses >= 0.8 m apart ("distributed throughout the scene")
   yaw_deg: [-180, 180]      # uniform yaw about world z (the lenses look horizontally at yaw = roll = pitch = 0)
   roll_pitch_deg: 5.0       # roll and pitch uniform in +-5 deg

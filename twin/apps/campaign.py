@@ -17,28 +17,34 @@ order, independent of ``--limit`` / ``--workers`` / ``--ray``::
     for pose p = 1..n_poses:
         desired pose: repeat { x, y, z uniform in a free box clipped in z to poses.height_m (the
             box chosen with probability ∝ its clipped volume: uniform over the free space in the
-            band); yaw uniform in poses.yaw_deg; roll, pitch uniform in ±poses.roll_pitch_deg } until the rig origin has clearance >= clearance_m
-            and is >= min_separation_m from every earlier desired pose
+            band); yaw uniform in poses.yaw_deg; roll, pitch uniform in ±poses.roll_pitch_deg }
+            until the rig origin is >= min_separation_m from every earlier desired pose and the
+            whole camera has clearance >= clearance_m
         for difficulty d_k, k = 1..K:
             displacement: repeat { |t_i| uniform in t_range_m, |θu_i| uniform in r_range_deg,
                 i = x, y, z, each with a random sign (the paper's ±[a, b]^3) } until the start
-                (T_world_start = T_world_desired @ exp(Δr)) is inside the scene's bounds with
-                clearance >= start_clearance_m and, if path_clearance_m is set, every point of the
-                straight segment start → desired (5 cm steps) has clearance >= path_clearance_m
+                (T_world_start = T_world_desired @ exp(Δr)) has its rig origin inside the scene's
+                bounds and the whole camera clearance >= start_clearance_m and, if
+                path_clearance_m is set, every point of the straight segment of the rig origin
+                start → desired (5 cm steps) has clearance >= path_clearance_m
         for method in methods: run ``p{p:02d}-d{k}-{method}`` (all methods share the start)
 
 The resampling (rejection) uses the same generator, so it is deterministic too; a pose's draws
 depend only on the draws before it, so the first n poses of a campaign do not change when
-n_poses grows. Clearance is measured at the rig origin (the flange frame; the lens centres are
-≈ 0.17 m from it, so clearances should exceed ~0.2 m). "Free box": the scene's ``free_boxes``
-(PyBullet scenes, :func:`twin.world.scenes.build_scene`: the sampling regions of the rooms) or
-the analytic room's interior; "bounds": the scene's ``cell_box`` (the house: its whole shell) or
-the analytic room -- starts are not held to the free boxes, whose height band (house: 0.8 m) is
-narrower than a d3 displacement (each component 0.66-1 m); clearance: :meth:`Scene.clearance`
-(PyBullet: obstacles include floor, ceiling and walls) or the distance to the nearest wall
-(analytic). Rejection makes the displacements conditional on a feasible start (e.g. near the
-floor or ceiling the sign of the vertical component is constrained); pick desired heights that
-leave room both ways (house: ~1.3 m in a 2.6 m high shell).
+n_poses grows. Clearance of the whole camera: the smallest distance from the rig origin, the
+camera body and both lens bumps (:func:`twin.world.rig_body.camera_parts`, the lenses ≈ 0.17 m
+from the rig origin, where the calibration puts them) to any obstacle, as the free rig's collision
+check measures it (PyBullet: :class:`twin.world.rig_body.RigCollision`; analytic: the parts'
+vertices against the walls, :func:`twin.world.rig_body.box_room_clearance`). The path's
+clearance is the rig origin's (its orientation along the way is the servo's). "Free box": the
+scene's ``free_boxes`` (PyBullet scenes, :func:`twin.world.scenes.build_scene`: the sampling
+regions of the rooms) or the analytic room's interior; "bounds": the scene's ``cell_box`` (the
+house: its whole shell) or the analytic room -- starts are not held to the free boxes, whose
+height band (house: 0.8 m) is narrower than a d3 displacement (each component 0.66-1 m); a
+point's clearance: :meth:`Scene.clearance` (PyBullet: obstacles include floor, ceiling and walls)
+or the distance to the nearest wall (analytic). Rejection makes the displacements conditional on
+a feasible start (e.g. near the floor or ceiling the sign of the vertical component is
+constrained); pick desired heights that leave room both ways (house: ~1.3 m in a 2.6 m high shell).
 
 Run ids are ordered pose-major, then difficulty, then method; ``--limit K`` takes the first K.
 
@@ -90,14 +96,17 @@ class CampaignRun:
 
 
 class _FreeSpace:
-    """Boxes where poses may lie and a clearance function, for one scene."""
+    """Boxes where poses may lie and the clearances, for one scene: ``clearance(p)`` of a point,
+    ``rig_clearance(T_world_rig, max_distance)`` of the whole camera at a rig pose (rig origin,
+    camera body, lenses; at most ``max_distance``)."""
 
-    def __init__(self, boxes, bounds, clearance: Callable, close: Callable = lambda: None):
+    def __init__(self, boxes, bounds, clearance: Callable, rig_clearance: Callable, close: Callable = lambda: None):
         import numpy as np
 
         self.boxes = [(np.asarray(lo, float), np.asarray(hi, float)) for lo, hi in boxes]
         self.bounds = (np.asarray(bounds[0], float), np.asarray(bounds[1], float))
         self.clearance = clearance
+        self.rig_clearance = rig_clearance
         self.close = close
 
     def inside(self, p) -> bool:
@@ -107,26 +116,35 @@ class _FreeSpace:
         return bool(np.all(p >= self.bounds[0]) and np.all(p <= self.bounds[1]))
 
 
-def free_space(spec: CampaignSpec, scene=None) -> _FreeSpace:
-    """The scene's free boxes (desired poses), bounds (start poses) and clearance (analytic: numpy;
+def free_space(spec: CampaignSpec, scene=None, rig_collision=None) -> _FreeSpace:
+    """The scene's free boxes (desired poses), bounds (start poses) and clearances (analytic: numpy;
     others: a PyBullet DIRECT client, closed by ``.close()``, or ``scene``: an open
-    :class:`twin.world.scenes.Scene` of the campaign's scene, which stays open)."""
+    :class:`twin.world.scenes.Scene` of the campaign's scene, which stays open; ``rig_collision``:
+    that scene's :class:`twin.world.rig_body.RigCollision`, if one is built already). The camera's
+    parts: :func:`twin.world.rig_body.camera_parts` with the lens poses of the campaign's calibration."""
     import numpy as np
 
+    from twin.calib import load_rig
+    from twin.world.rig_body import RigCollision, box_room_clearance, camera_parts
+
+    parts = camera_parts(load_rig(run_spec(spec, (0.0,) * 6, (0.0,) * 6, "space").camera.calib).T_flange_camera)
     if spec.scene == "analytic":
         from twin.analytic import AnalyticBoxWorld
 
         w = AnalyticBoxWorld(seed=spec.scene_seed)
         return _FreeSpace([(w.lo, w.hi)], (w.lo, w.hi),
-                          lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))))
+                          lambda p: float(np.min(np.minimum(np.asarray(p) - w.lo, w.hi - np.asarray(p)))),
+                          lambda T, d: min(box_room_clearance(parts, T, w.lo, w.hi), d))
     world = None
     if scene is None:
         from twin.world.assembly import open_world
 
         world = open_world(spec.scene, spec.scene_seed)
         scene = world.scene
+    rc = rig_collision or RigCollision(scene, parts)
     boxes = list(scene.free_boxes.values()) or [scene.free_box]
-    return _FreeSpace(boxes, scene.cell_box, scene.clearance, (lambda: None) if world is None else world.close)
+    return _FreeSpace(boxes, scene.cell_box, scene.clearance, rc.clearance,
+                      (lambda: None) if world is None else world.close)
 
 
 def sample_poses(spec: CampaignSpec, space: _FreeSpace):
@@ -171,11 +189,11 @@ def sample_poses(spec: CampaignSpec, space: _FreeSpace):
             if hi[2] < lo[2]:
                 continue
             pos = lo + u * (hi - lo)
-            if space.clearance(pos) < ps.clearance_m:
-                continue
             if any(np.linalg.norm(pos - np.asarray(q[0][:3])) < ps.min_separation_m for q in out):
                 continue
             tu = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_rotvec(degrees=True)
+            if space.rig_clearance(pose_from_tu(pos, tu), ps.clearance_m) < ps.clearance_m:
+                continue
             desired = tuple(float(x) for x in (*pos, *tu))
             break
         else:
@@ -187,8 +205,9 @@ def sample_poses(spec: CampaignSpec, space: _FreeSpace):
             for _ in range(ps.max_tries):
                 t = rng.uniform(*d.t_range_m, size=3) * rng.choice([-1.0, 1.0], size=3)
                 r = rng.uniform(*d.r_range_deg, size=3) * rng.choice([-1.0, 1.0], size=3)
-                start = (T_des @ pose_from_tu(t, r))[:3, 3]
-                if not space.inside(start) or space.clearance(start) < ps.start_clearance_m:
+                T_start = T_des @ pose_from_tu(t, r)
+                start = T_start[:3, 3]
+                if not space.inside(start) or space.rig_clearance(T_start, ps.start_clearance_m) < ps.start_clearance_m:
                     continue
                 if not path_ok(start, T_des[:3, 3]):
                     continue

@@ -14,8 +14,8 @@ camera frame (1/30 s) and renders the next acquisition.
   0 at the desired image); plus ``success_bonus`` when the step ends within the paper's CS
   criterion (< 1 cm and < 1 deg of the desired pose), minus ``violation_penalty`` when it ends in
   a limit violation (a free rig: leaving the cell box -- the house's shell, the analytic room's
-  walls less the lens reach; it passes through furniture, as in the campaign; the arm: joint,
-  workspace, self-collision and collision limits).
+  walls less the lens reach -- or its camera body meeting an obstacle, as in the campaign; the
+  arm: joint, workspace, self-collision and collision limits).
 * **terminated** on the CS criterion or a violation; **truncated** after ``max_steps`` steps (the
   run's ``loop.max_iterations``: 300 for the campaign).
 * **info**: ``pose_error`` ({t_mm, r_deg, t_norm_mm, r_norm_deg}: the rig in the desired rig
@@ -129,7 +129,8 @@ class DualFisheyeServoEnv(gymnasium.Env):
         if self.campaign is not None:
             from twin.apps.campaign import free_space
 
-            self._space = free_space(self.campaign, scene=self.cell.scene)
+            self._space = free_space(self.campaign, scene=self.cell.scene,
+                                     rig_collision=getattr(self.cell.plant, "collision", None))
         cams = self.cell.rig.cameras
         shape = (2, cams[0].height, cams[0].width)
         image = spaces.Box(0, 255, shape, np.uint8)

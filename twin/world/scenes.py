@@ -339,6 +339,8 @@ class Scene:
             pts = p.getClosestPoints(probe, body, distance=best, physicsClientId=cid)
             for pt in pts:
                 best = min(best, pt[8] + 1e-3)
+        # back out of every view: TinyRenderer draws collision-only bodies too
+        p.resetBasePositionAndOrientation(probe, [0, 0, -100], [0, 0, 0, 1], physicsClientId=cid)
         return best
 
     def visual_meshes(self) -> list[dict]:

@@ -84,6 +84,7 @@ def test_free_rig_stops_at_furniture_and_poses_need_the_whole_camera_clear():
         open_cell(_house_free((9.0, 2.2, 0.9)))
     # in the bedroom, 0.3 m from the wardrobe (y 5.16): driven towards it, the lens stops it
     with open_cell(_house_free((10.2, 5.5, 1.5))) as cell:
+        before = [a.image for a in cell.render(cell.plant.rig_pose())]
         v = np.array([0.0, -0.6, 0.0, 0.0, 0.0, 0.0])                   # rig y = world y
         for i in range(40):
             res = cell.step(v, iteration=i)
@@ -92,3 +93,5 @@ def test_free_rig_stops_at_furniture_and_poses_need_the_whole_camera_clear():
         assert res.violation is not None and res.violation.kind == "collision", res.margins
         assert res.violation.detail["object"] == "wardrobe" and res.violation.detail["link"] in RIG_PARTS
         assert cell.plant.rig_pose()[1, 3] > 5.16 + 0.005
+        after = cell.render(cell.T_world_start)                          # the checker's bodies are not seen
+        assert all(np.array_equal(a, b.image) for a, b in zip(before, after))

@@ -56,31 +56,43 @@ def test_both_renderers_mark_the_same_pixels():
         assert a.sum() > 1000 and (a != b).sum() <= 0.002 * a.sum() + 2
 
 
-@pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm", "dhpvs-authors"])
-def test_excluded_pixels_do_not_touch_the_twist(name):
-    """Whatever the images hold inside the excluded region, every method's twist is the same."""
+def _twist_pair(name, feature, sensor=None):
+    """One step's twists from the same images but for random values in the excluded regions, and
+    from those images without exclusion (through ``sensor`` when given: the excluded region is
+    then the robot mask it passes on)."""
+    from twin.records import LensImage
+
     rig = load_rig(width=80)
     world = AnalyticBoxWorld(seed=3)
     Td = make_pose(t=[0.3, 0.2, 1.3])
     T = Td @ pose_from_tu([0.05, -0.03, 0.02], [2.0, -1.0, 3.0])
     des = [a.image for a in world.render(rig.cameras, lens_poses(Td, rig.T_flange_camera))]
     acq = world.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
-    cur, ranges = [a.image for a in acq], [a.range_m for a in acq]
     exclude = [np.zeros((80, 80), bool) for _ in range(2)]
     exclude[0][10:30, 20:45] = True
     exclude[1][50:70, 5:25] = True
     m = tm.get(name)
-    noisy = [np.where(x, np.random.default_rng(i).uniform(0, 255, c.shape), c).astype(np.float32)
-             for i, (x, c) in enumerate(zip(exclude, cur))]
     steps = []
-    for imgs in (cur, noisy):
-        servo = m.build(rig.cameras, rig.T_flange_camera, des, FeatureConfig(), ControlConfig(gain=1.0))
-        steps.append(servo.step(imgs, ranges if m.needs_ranges else None, exclude=exclude))
-    assert np.array_equal(steps[0].v_rig, steps[1].v_rig)
-    assert steps[0].extra["excluded_fraction"] > 0.02 if "excluded_fraction" in steps[0].extra else True
-    servo = m.build(rig.cameras, rig.T_flange_camera, des, FeatureConfig(), ControlConfig(gain=1.0))
-    assert not np.array_equal(servo.step(noisy, ranges if m.needs_ranges else None).v_rig, steps[0].v_rig)
+    for noisy, masked in ((False, True), (True, True), (True, False)):
+        imgs = [np.where(x, np.random.default_rng(i).uniform(0, 255, a.image.shape), a.image).astype(np.float32)
+                if noisy else a.image for i, (x, a) in enumerate(zip(exclude, acq))]
+        ex = exclude
+        if sensor is not None:
+            out = sensor.apply([LensImage(im, a.mask, robot_mask=x) for im, a, x in zip(imgs, acq, exclude)])
+            imgs, ex = [a.image for a in out], [a.robot_mask for a in out]
+        servo = m.build(rig.cameras, rig.T_flange_camera, des, feature, ControlConfig(gain=1.0))
+        steps.append(servo.step(imgs, [a.range_m for a in acq] if m.needs_ranges else None,
+                                exclude=ex if masked else None))
+    return steps
 
+
+@pytest.mark.parametrize("name", ["dhpvs", "hpvs-c1", "dhpvs-robust", "dhpvs-depth", "dhpgm", "dhpvs-authors"])
+def test_excluded_pixels_do_not_touch_the_twist(name):
+    """Whatever the images hold inside the excluded region, every method's twist is the same."""
+    clean, noisy, unmasked = _twist_pair(name, FeatureConfig())
+    assert np.array_equal(clean.v_rig, noisy.v_rig)
+    assert clean.extra["excluded_fraction"] > 0.02 if "excluded_fraction" in clean.extra else True
+    assert not np.array_equal(unmasked.v_rig, clean.v_rig)
 
 
 @pytest.mark.parametrize("sigma", [0.3, 0.6, 1.0, 1.1, 1.5, 2.1, 3.3])
@@ -96,39 +108,11 @@ def test_exclusion_radius_is_the_reach_of_the_blur_and_the_gradient(sigma):
     assert FeatureConfig(blur_sigma_px=sigma).exclusion_radius_px() == reach
 
 
-def _twist_pair(name, feature, sensor=None):
-    """The twists of one step from the same images but for random values in the excluded regions
-    (through ``sensor`` when given: the excluded region is then the robot mask it passes on)."""
-    from twin.records import LensImage
-
-    rig = load_rig(width=80)
-    world = AnalyticBoxWorld(seed=3)
-    Td = make_pose(t=[0.3, 0.2, 1.3])
-    T = Td @ pose_from_tu([0.05, -0.03, 0.02], [2.0, -1.0, 3.0])
-    des = [a.image for a in world.render(rig.cameras, lens_poses(Td, rig.T_flange_camera))]
-    acq = world.render(rig.cameras, lens_poses(T, rig.T_flange_camera))
-    exclude = [np.zeros((80, 80), bool) for _ in range(2)]
-    exclude[0][10:30, 20:45] = True
-    exclude[1][50:70, 5:25] = True
-    m = tm.get(name)
-    steps = []
-    for noisy in (False, True):
-        imgs = [np.where(x, np.random.default_rng(i).uniform(0, 255, a.image.shape), a.image).astype(np.float32)
-                if noisy else a.image for i, (x, a) in enumerate(zip(exclude, acq))]
-        ex = exclude
-        if sensor is not None:
-            out = sensor.apply([LensImage(im, a.mask, robot_mask=x) for im, a, x in zip(imgs, acq, exclude)])
-            imgs, ex = [a.image for a in out], [a.robot_mask for a in out]
-        servo = m.build(rig.cameras, rig.T_flange_camera, des, feature, ControlConfig(gain=1.0))
-        steps.append(servo.step(imgs, [a.range_m for a in acq] if m.needs_ranges else None, exclude=ex))
-    return steps
-
-
 @pytest.mark.parametrize("name", ["dhpvs", "dhpgm"])
 @pytest.mark.parametrize("sigma", [0.6, 1.1, 2.1])
 def test_excluded_pixels_do_not_touch_the_twist_at_any_blur(name, sigma):
-    a, b = _twist_pair(name, FeatureConfig(blur_sigma_px=sigma))
-    assert np.array_equal(a.v_rig, b.v_rig)
+    clean, noisy, _ = _twist_pair(name, FeatureConfig(blur_sigma_px=sigma))
+    assert np.array_equal(clean.v_rig, noisy.v_rig)
 
 
 @pytest.mark.parametrize("psf", [0.5, 1.3])
@@ -139,8 +123,10 @@ def test_robot_pixels_spread_by_the_sensor_psf_do_not_touch_the_twist(psf):
     from twin.realism import SensorConfig, SensorModel
 
     cams = rig_of(width=80).cameras
-    a, b = _twist_pair("dhpvs", FeatureConfig(blur_sigma_px=1.0), SensorModel(SensorConfig(defocus_sigma_px=psf), cams))
-    assert np.array_equal(a.v_rig, b.v_rig)
+    clean, noisy, _ = _twist_pair("dhpvs", FeatureConfig(blur_sigma_px=1.0),
+                                  SensorModel(SensorConfig(defocus_sigma_px=psf), cams))
+    assert np.array_equal(clean.v_rig, noisy.v_rig)
+
 
 def _near_ready(self_mask: bool):
     doc = {"experiment": "self-mask", "scene": {"name": "lab"}, "plant": {"kind": "arm", "mode": "kinematic"},

@@ -14,8 +14,8 @@ camera frame (1/30 s) and renders the next acquisition.
   0 at the desired image); plus ``success_bonus`` when the step ends within the paper's CS
   criterion (< 1 cm and < 1 deg of the desired pose), minus ``violation_penalty`` when it ends in
   a limit violation (a free rig: leaving the cell box -- the house's shell, the analytic room's
-  walls less the lens reach; it passes through furniture, as in the campaign; the arm: joint,
-  workspace, self-collision and collision limits).
+  walls less the lens reach -- or its camera body meeting an obstacle, as in the campaign; the
+  arm: joint, workspace, self-collision and collision limits).
 * **terminated** on the CS criterion or a violation; **truncated** after ``max_steps`` steps (the
   run's ``loop.max_iterations``: 300 for the campaign).
 * **info**: ``pose_error`` ({t_mm, r_deg, t_norm_mm, r_norm_deg}: the rig in the desired rig
@@ -43,7 +43,6 @@ import numpy as np
 from gymnasium import spaces
 
 from twin import methods
-from twin.control import DegenerateInteraction, condition_number
 from twin.metrics import converged
 from twin.records import PoseError
 
@@ -130,7 +129,8 @@ class DualFisheyeServoEnv(gymnasium.Env):
         if self.campaign is not None:
             from twin.apps.campaign import free_space
 
-            self._space = free_space(self.campaign, scene=self.cell.scene)
+            self._space = free_space(self.campaign, scene=self.cell.scene,
+                                     rig_collision=getattr(self.cell.plant, "collision", None))
         cams = self.cell.rig.cameras
         shape = (2, cams[0].height, cams[0].width)
         image = spaces.Box(0, 255, shape, np.uint8)
@@ -152,19 +152,11 @@ class DualFisheyeServoEnv(gymnasium.Env):
         return self.cell.rig
 
     def _measure(self, acq) -> tuple[float, float]:
-        """(cost, cond(L)) of DHPVS at an acquisition, as the servo loop records them."""
-        images = [a.image for a in acq]
+        """(cost, cond(L)) of DHPVS at an acquisition, as the servo loop records them (the robot's
+        own pixels left out), without solving for a twist."""
         exclude = [a.robot_mask for a in acq]
-        try:
-            if any(m is not None for m in exclude):
-                cs = self._servo.step(images, exclude=exclude)
-            else:
-                cs = self._servo.step(images)
-            return float(cs.cost), float(cs.cond)
-        except DegenerateInteraction:
-            lin = self._servo.linearize(images)
-            e = lin.s.astype(np.float64) - self._s_star
-            return float(e @ e), condition_number((lin.LT @ lin.LT.T).astype(np.float64))
+        return self._servo.measure([a.image for a in acq],
+                                   exclude=exclude if any(m is not None for m in exclude) else None)
 
     def _obs(self) -> dict:
         obs = {"current": _u8([a.image for a in self._acq])}
@@ -204,7 +196,6 @@ class DualFisheyeServoEnv(gymnasium.Env):
         spec = cell.spec
         self._servo = methods.get("dhpvs").build(cell.rig.cameras, cell.rig.T_flange_camera, cell.desired_images,
                                                  spec.feature, spec.control)
-        self._s_star = self._servo.s_star.astype(np.float64)      # s*, as the servo holds it
         self._t = 0
         self._acq = cell.acquire(0)
         cost, cond = self._measure(self._acq)

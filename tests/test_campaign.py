@@ -368,7 +368,14 @@ def test_errors_arriving_while_stopping_are_recorded_and_counted(tmp_path, monke
     from twin.apps.campaign import run_runs
     from twin.servo import StopFlag
 
-    runs = expand(parse_campaign(DOC, "tiny.yaml"))[:3]
+    from twin import __version__
+    from twin.campaignfile import config_hash
+
+    spec = parse_campaign(DOC, "tiny.yaml")
+    every = expand(spec)
+    runs = every[:3]
+    meta = {"config_json": spec.to_dict(), "config_path": spec.source, "name": spec.name, "kind": "campaign",
+            "n_runs": len(every), "run_order": [r.run_id for r in every], "twin_version": __version__}
     stop = StopFlag()
     answers = {runs[0].run_id: (None, "RuntimeError: first"), runs[1].run_id: (None, "RuntimeError: while stopping"),
                runs[2].run_id: (None, None)}                          # cancelled by the stop
@@ -397,7 +404,7 @@ def test_errors_arriving_while_stopping_are_recorded_and_counted(tmp_path, monke
             pass
 
     monkeypatch.setattr(campaign_mod, "_PoolBackend", FakeBackend)
-    rep = run_runs(tmp_path / "out", runs, runs, "h", {"name": "tiny", "kind": "campaign"}, progress=False, stop=stop)
+    rep = run_runs(tmp_path / "out", every, runs, config_hash(spec, None), meta, progress=False, stop=stop)
     assert rep.stopped_by and rep.n_errors == 2 and rep.n_done_now == 0
     with CampaignStore.open_read(tmp_path / "out") as st:
         errs = {r["run_id"]: r["error"] for r in st.rows("error")}

@@ -353,13 +353,20 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
     _check_analytic_poses(spec, room, T_world_desired, T_world_start, rig)
     # the room's walls are the workspace: a lens coming within 5 cm of one is a violation, not a crash
     margin = analytic_margin(rig)
-    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + margin, cell_box_max=room.hi - margin)
+    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + margin, cell_box_max=room.hi - margin,
+                            **_command(spec), enforce=spec.safety.enforce)
     sensor = _sensor(spec, rig)
     raw = world.render(T_world_desired, -1, None, with_range)
     return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
                 desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
                 T_world_start=T_world_start, lenses=lenses, with_range=with_range,
                 describe={"scene": ANALYTIC, "seed": spec.scene.seed})
+
+
+def _command(spec) -> dict:
+    """The plant's command settings of a run (``plant.command``, ``step_period_s``, ``latency_frames``)."""
+    p = spec.plant
+    return {"command": p.command, "step_period_s": p.step_period_s, "latency_frames": p.latency_frames}
 
 
 def analytic_margin(rig: DHRig) -> float:
@@ -469,7 +476,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
         raw = world.render(T_world_desired, -1, None, with_range, self_mask)
         if arm:
             plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.frame_period_s,
-                             substeps=spec.plant.substeps)
+                             substeps=spec.plant.substeps, **_command(spec))
             scene.set_time(0.0)
             res = plant.reset(q0)
             if res.violation is not None:
@@ -478,7 +485,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
         else:
             box = scene.cell_box
             _check_free_poses(spec, scene, T_world_desired, T_world_start)
-            plant = FreeFlyingPlant(T_world_start, box[0], box[1])
+            plant = FreeFlyingPlant(T_world_start, box[0], box[1], **_command(spec), enforce=spec.safety.enforce)
 
         describe = {
             "scene": scene.describe(),

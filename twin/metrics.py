@@ -63,3 +63,19 @@ def max_deviation(points, start, goal) -> float:
     d = d / n
     r = (p - a) - ((p - a) @ d)[:, None] * d
     return float(np.max(np.linalg.norm(r, axis=1)))
+
+
+def twist_alignment(v_rig, T_world_rig, T_world_desired) -> tuple[float, float]:
+    """Cosines of a rig twist with the goal's twist ``xi = log(T_world_rig^-1 T_world_desired)``
+    (the twist that reaches the desired pose in unit time, ``T_rig exp(xi) = T_desired``; both in
+    the rig frame), for the translation and the rotation parts separately; NaN for a part where
+    either twist is zero."""
+    from twin.geometry import invert, se3_log
+
+    v = np.asarray(v_rig, dtype=float).reshape(6)
+    xi = se3_log(invert(np.asarray(T_world_rig, float)) @ np.asarray(T_world_desired, float))
+    out = []
+    for a, b in ((v[:3], xi[:3]), (v[3:], xi[3:])):
+        n = float(np.linalg.norm(a) * np.linalg.norm(b))
+        out.append(float(np.dot(a, b) / n) if n > 0.0 else float("nan"))
+    return out[0], out[1]

@@ -10,6 +10,21 @@ and returns a :class:`StepResult`: the new rig pose, or the violation that stopp
       joint velocities by damped least squares -> velocity motors (physics, 240 Hz) or joint resets
       (kinematic), with every limit of twin.safety checked after every substep.
 
+Two ways to command them (``plant.command``):
+
+    * ``velocity`` (default): each image's twist is applied for one frame period while the next
+      image is taken (``latency_frames = 1``: image k's twist is applied at frame k+1).
+    * ``step``: the authors' loop on the real arm (each twist turned into a relative tool motion
+      exp(v dt) with dt = 0.3 s, sent to the controller, which settles before the next image):
+      the rig moves by ``exp(v * step_period_s)`` and comes to rest; the arm does it as a
+      synchronised joint-space move to the IK solution of ``T_world_flange exp(v dt)`` at its
+      velocity and acceleration limits (:func:`joint_move_profile`), every limit checked along the
+      way. The plant's clock advances by the move's duration.
+
+With ``enforce=False`` (``safety.enforce: false``) a plant checks every limit but does not stop:
+it records the first limit it would have stopped at (:class:`Crossing`) and goes on, the
+limits-off counterfactual of a run.
+
 ``import twin.plants`` does not import pybullet: the arm plant reaches PyBullet only through the
 robot object it is given.
 """
@@ -35,6 +50,15 @@ A0509_ACCEL_LIMITS = np.radians([360.0, 360.0, 360.0, 720.0, 720.0, 720.0])
 DLS_LAMBDA0 = 0.05
 DLS_W0 = 0.02
 
+#: How a plant takes a twist (module docstring).
+COMMANDS = ("velocity", "step")
+#: Step period of the authors' real-arm loop (s): each twist became the tool motion exp(v 0.3 s).
+STEP_PERIOD_S = 0.3
+#: IK tolerances of a step move: the arm settles at T_world_flange exp(v dt) within these.
+STEP_IK_POS_TOL_M = 1e-6
+STEP_IK_ROT_TOL_DEG = 1e-4
+STEP_IK_MAX_ITER = 50
+
 
 @dataclass(frozen=True)
 class StepResult:
@@ -46,8 +70,11 @@ class StepResult:
         violation: the violation that stopped the plant (this step or an earlier one), else None.
         margins: safety signals at the end of the step (twin.safety.empty_margins keys; inf = far).
         qdot_cmd: commanded joint velocities (rad/s) of this step; None for the free plant.
-        info: solver facts: ``manipulability``, ``damping`` (DLS lambda), ``velocity_scale``.
+        info: solver facts: ``manipulability``, ``damping`` (DLS lambda), ``velocity_scale``;
+            a step move: ``ik_residual_mm``, ``ik_residual_deg``, ``substeps``.
         time: plant time (s) at the end of the step.
+        v_applied: the twist applied in this step (with latency: an earlier one), None if none.
+        duration: a step move's duration (s), None in velocity mode.
     """
     T_world_rig: np.ndarray
     q: np.ndarray | None
@@ -56,6 +83,8 @@ class StepResult:
     qdot_cmd: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     time: float = 0.0
+    v_applied: np.ndarray | None = None
+    duration: float | None = None
 
 
 class Plant(Protocol):
@@ -69,6 +98,117 @@ class Plant(Protocol):
     def violation(self) -> Violation | None: ...
 
 
+# ---------------------------------------------------------------------- shared: command, counterfactual
+def check_command(command: str, step_period_s: float, latency_frames: int) -> tuple[str, float, int]:
+    """The command settings of a plant, checked (ValueError naming the argument)."""
+    if command not in COMMANDS:
+        raise ValueError(f"command must be one of {', '.join(COMMANDS)}, not {command!r}")
+    if not (isinstance(step_period_s, (int, float)) and 0.0 < float(step_period_s) <= 10.0):
+        raise ValueError(f"step_period_s: expected a number in (0, 10] s, got {step_period_s!r}")
+    if latency_frames not in (0, 1) or isinstance(latency_frames, bool):
+        raise ValueError(f"latency_frames: expected 0 or 1, got {latency_frames!r}")
+    if command == "step" and latency_frames:
+        raise ValueError("latency_frames: 0 with command 'step' (the arm settles before each image)")
+    return command, float(step_period_s), int(latency_frames)
+
+
+class _Latency:
+    """The twist applied now: the commanded one, or that of ``frames`` images ago (zero before)."""
+
+    def __init__(self, frames: int):
+        self.frames = int(frames)
+        self.reset()
+
+    def reset(self) -> None:
+        self._queue = [np.zeros(6)] * self.frames
+
+    def __call__(self, v_rig):
+        if not self.frames:
+            return v_rig
+        self._queue.append(np.asarray(v_rig, dtype=float).copy())
+        return self._queue.pop(0)
+
+
+def limit_excess(violation: Violation, margins: dict | None = None) -> tuple[float | None, str]:
+    """How far past its limit a violation's bound is: at detection (``margins=None``: from the
+    record) or in a state's ``margins`` (:func:`twin.safety.empty_margins`; None when they do not
+    hold that signal). Returns (excess, unit): deg beyond the joint margin, m^3 below the
+    manipulability bound, m past a cell-box face, below a minimum height or inside a collision
+    margin."""
+    d, kind = violation.detail, violation.kind
+    bound = d.get("bound")
+    unit = "deg" if kind == "joint_limit" else "m^3" if bound == "manipulability" else "m"
+
+    def sig(key):
+        x = None if margins is None else margins.get(key)
+        return None if not isinstance(x, (int, float)) or not math.isfinite(x) else float(x)
+
+    if margins is None:
+        if kind == "joint_limit":
+            return math.degrees(float(d["beyond_margin_rad"])), unit
+        if kind in ("self_collision", "collision"):
+            return float(d["margin_m"]) - float(d["distance_m"]), unit
+        by = d.get("by")
+        return (None if by is None else float(by)), unit
+    if kind == "joint_limit":
+        x = sig("joint_margin_rad")
+        return (None if x is None else float(d["margin_deg"]) - math.degrees(x)), unit
+    if kind == "self_collision" or kind == "collision":
+        x = sig("self_distance_m" if kind == "self_collision" else "env_distance_m")
+        return (None if x is None else float(d["margin_m"]) - x), unit
+    key = {"manipulability": "manipulability", "floor_height": "height_above_floor_m",
+           "table_height": "height_above_table_m"}.get(bound)
+    if key is not None:
+        x = sig(key)
+        return (None if x is None else float(d["limit"]) - x), unit
+    if str(bound).startswith("cell_box_"):
+        x = sig("cell_box_margin_m")
+        return (None if x is None else -x), unit
+    return None, unit
+
+
+@dataclass
+class Crossing:
+    """The first limit a plant with its stops off would have stopped at.
+
+    Attributes:
+        violation: the violation record at detection (iteration, time, detail).
+        by: how far past the limit at detection (``unit``, :func:`limit_excess`).
+        unit: 'deg', 'm^3' or 'm'.
+        max_by: the most the same limit was crossed by over the run (frame-end states).
+        max_iteration: the iteration of ``max_by``.
+    """
+
+    violation: Violation
+    by: float | None
+    unit: str
+    max_by: float | None
+    max_iteration: int
+
+    def to_dict(self) -> dict:
+        return {"violation": self.violation.to_dict(), "by": self.by, "unit": self.unit, "max_by": self.max_by,
+                "max_iteration": self.max_iteration}
+
+
+class _Counterfactual:
+    """What a plant with its limit stops off keeps: the first violation and how far past it went."""
+
+    def __init__(self):
+        self.crossing: Crossing | None = None
+
+    def note(self, violation: Violation | None, margins: dict, iteration: int) -> None:
+        c = self.crossing
+        if c is None:
+            if violation is None:
+                return
+            by, unit = limit_excess(violation)
+            self.crossing = Crossing(violation, by, unit, by, int(iteration))
+            c = self.crossing
+        x, _ = limit_excess(c.violation, margins)
+        if x is not None and (c.max_by is None or x > c.max_by):
+            c.max_by, c.max_iteration = x, int(iteration)
+
+
 # ---------------------------------------------------------------------- free-flying rig
 class FreeFlyingPlant:
     """The DH camera alone, moved exactly by the commanded twist (paper Sec. IV).
@@ -77,13 +217,20 @@ class FreeFlyingPlant:
         T_world_rig0: initial rig pose.
         cell_box_min, cell_box_max: optional world-frame bounds of the rig origin; leaving them is a
             ``workspace`` violation (detail: bound and excess), after which the plant does not move.
+        command, step_period_s, latency_frames: how twists are applied (module docstring); a step
+            moves the rig by ``exp(v * step_period_s)`` in ``step_period_s``.
+        enforce: False: the cell box is checked but does not stop the rig (:attr:`would_have_stopped`).
     """
 
-    def __init__(self, T_world_rig0, cell_box_min=None, cell_box_max=None):
+    def __init__(self, T_world_rig0, cell_box_min=None, cell_box_max=None, command: str = "velocity",
+                 step_period_s: float = STEP_PERIOD_S, latency_frames: int = 0, enforce: bool = True):
         if (cell_box_min is None) != (cell_box_max is None):
             raise ValueError("cell_box_min and cell_box_max must be given together")
         self._box_lo = None if cell_box_min is None else np.asarray(cell_box_min, float)
         self._box_hi = None if cell_box_max is None else np.asarray(cell_box_max, float)
+        self.command, self.step_period_s, latency_frames = check_command(command, step_period_s, latency_frames)
+        self._delay = _Latency(latency_frames)
+        self.enforce = bool(enforce)
         self.reset(T_world_rig0)
 
     def reset(self, T_world_rig) -> None:
@@ -91,6 +238,8 @@ class FreeFlyingPlant:
         self._T = np.array(T_world_rig, dtype=float).reshape(4, 4)
         self._time = 0.0
         self._violation: Violation | None = None
+        self._cf = _Counterfactual()
+        self._delay.reset()
         self._margins = self._compute_margins()
 
     def rig_pose(self) -> np.ndarray:
@@ -101,21 +250,40 @@ class FreeFlyingPlant:
     def violation(self) -> Violation | None:
         return self._violation
 
+    @property
+    def would_have_stopped(self) -> Crossing | None:
+        """With ``enforce=False``: the first limit crossed (None: none, or the limits enforced)."""
+        return self._cf.crossing
+
+    @property
+    def time(self) -> float:
+        return self._time
+
     def _compute_margins(self) -> dict:
         mg = empty_margins()
         mg["cell_box_margin_m"], mg["cell_box_bound"] = cell_box_margin(self._T[:3, 3], self._box_lo, self._box_hi)
         return mg
 
     def step(self, v_rig, dt: float = 1.0 / 30.0, iteration: int = 0) -> StepResult:
-        """T_world_rig <- T_world_rig @ se3_exp(v_rig * dt) (exact), then the cell-box check."""
-        if self._violation is None:
-            self._T = self._T @ se3_exp(np.asarray(v_rig, dtype=float) * float(dt))
-            self._time += float(dt)
-            self._margins = self._compute_margins()
-            if self._box_lo is not None:
-                self._violation = Violation.cell_box(self._T[:3, 3], self._box_lo, self._box_hi, iteration, self._time,
-                                                     T_world_flange=self._T.tolist())
-        return StepResult(self._T.copy(), None, self._violation, dict(self._margins), time=self._time)
+        """T_world_rig <- T_world_rig @ se3_exp(v_rig * dt) (exact; a step: dt = step_period_s),
+        then the cell-box check."""
+        if self._violation is not None:
+            return StepResult(self._T.copy(), None, self._violation, dict(self._margins), time=self._time)
+        step = self.command == "step"
+        dt = self.step_period_s if step else float(dt)
+        v = self._delay(v_rig)
+        self._T = self._T @ se3_exp(np.asarray(v, dtype=float) * dt)
+        self._time += dt
+        self._margins = self._compute_margins()
+        if self._box_lo is not None:
+            viol = Violation.cell_box(self._T[:3, 3], self._box_lo, self._box_hi, iteration, self._time,
+                                      T_world_flange=self._T.tolist())
+            if self.enforce:
+                self._violation = viol
+            else:
+                self._cf.note(viol, self._margins, iteration)
+        return StepResult(self._T.copy(), None, self._violation, dict(self._margins), time=self._time,
+                          v_applied=np.array(v, dtype=float), duration=dt if step else None)
 
 
 # ---------------------------------------------------------------------- arm
@@ -164,7 +332,10 @@ class ArmPlant:
     After every substep the :class:`~twin.safety.SafetyMonitor` checks every limit (the last substep
     with a full collision query, which gives the frame's margins). A violation stops the arm at once
     (``robot.stop()``) and ends the run: later ``step`` calls return the same violation and do not
-    move the arm.
+    move the arm -- unless the monitor's ``config.enforce`` is False: then the first violation is
+    kept (:attr:`would_have_stopped`) and the arm goes on.
+
+    ``command='step'``: each call is one step move (:meth:`move`) of ``exp(v * step_period_s)``.
 
     Args:
         robot: twin.world.robot.A0509.
@@ -187,13 +358,20 @@ class ArmPlant:
             integral of the commanded qdot since the last reset/stop (a position-holding controller,
             as a real arm's). 0 (default): plain velocity motors.
         configure_client: set the client's time step to 1/physics_hz and the gravity.
+        command, step_period_s, latency_frames: how twists are applied (module docstring).
+        step_accel_limits: the joint accelerations of a step move (rad/s^2; default the controller's,
+            A0509_ACCEL_LIMITS).
     """
 
     def __init__(self, robot, monitor: SafetyMonitor | None = None, mode: str = "physics",
                  frame_period_s: float = 1.0 / 30.0, physics_hz: float = 240.0,
                  dls_lambda0: float = DLS_LAMBDA0, dls_w0: float = DLS_W0, max_forces=None,
                  accel_limits=None, gravity: bool = True, hold_gain: float = 0.0, configure_client: bool = True,
-                 substeps: int | None = None):
+                 substeps: int | None = None, command: str = "velocity", step_period_s: float = STEP_PERIOD_S,
+                 latency_frames: int = 0, step_accel_limits=A0509_ACCEL_LIMITS):
+        self.command, self.step_period_s, latency_frames = check_command(command, step_period_s, latency_frames)
+        self._delay = _Latency(latency_frames)
+        self.step_accel_limits = np.broadcast_to(np.asarray(step_accel_limits, float), (6,))
         if mode not in ("physics", "kinematic"):
             raise ValueError(f"mode must be 'physics' or 'kinematic', not {mode!r}")
         if substeps is not None:
@@ -221,10 +399,32 @@ class ArmPlant:
             robot.configure_physics(timestep=1.0 / self.physics_hz, gravity=(0.0, 0.0, -9.81 if gravity else 0.0))
             self._timestep = 1.0 / self.physics_hz
         self._violation: Violation | None = None
+        self._cf = _Counterfactual()
         self._time = 0.0
         self._qdot_target = np.zeros(6)
         self._margins = empty_margins()
         robot.stop()
+
+    @property
+    def enforce(self) -> bool:
+        """A violation stops the arm (the monitor's ``config.enforce``)."""
+        return bool(getattr(self.monitor.config, "enforce", True))
+
+    @property
+    def would_have_stopped(self) -> Crossing | None:
+        """With the limit stops off: the first limit crossed (None: none, or the limits enforced)."""
+        return self._cf.crossing
+
+    def _stop_at(self, viol: Violation, margins: dict, iteration: int) -> bool:
+        """A violation found: stop the arm (True), or with the stops off note it and go on (False)."""
+        if not self.enforce:
+            self._cf.note(viol, margins, iteration)
+            return False
+        self.robot.stop()
+        self._qdot_target = np.zeros(6)
+        self._q_ref = None
+        self._violation = viol
+        return True
 
     @property
     def substeps(self) -> int:
@@ -255,12 +455,14 @@ class ArmPlant:
             self.robot.set_joint_positions(q)
         self.robot.stop()
         self._violation, self._time = None, 0.0
+        self._cf = _Counterfactual()
+        self._delay.reset()
         self._qdot_target = np.zeros(6)
         self._q_ref = None
         self.monitor.invalidate()
         viol, self._margins = self.monitor.check(0, 0.0, full=True)
         if viol is not None:
-            self._violation = viol
+            self._stop_at(viol, self._margins, 0)
         return self._result(None, {})
 
     def _here(self, jacobian: bool = False):
@@ -272,10 +474,10 @@ class ArmPlant:
             return q, st[1].copy(), st[2].copy() if jacobian else None
         return q, self.robot.flange_pose(), self.robot.jacobian(q) if jacobian else None
 
-    def _result(self, qdot, info) -> StepResult:
+    def _result(self, qdot, info, v_applied=None, duration=None) -> StepResult:
         q, T, _ = self._here()
         return StepResult(T, q, self._violation, dict(self._margins), None if qdot is None else np.array(qdot), info,
-                          self._time)
+                          self._time, None if v_applied is None else np.array(v_applied, dtype=float), duration)
 
     def joint_velocities_for(self, v_rig) -> tuple[np.ndarray, dict]:
         """The DLS joint velocities (rad/s) for a rig twist at the current state (no motion)."""
@@ -286,9 +488,13 @@ class ArmPlant:
         return dls_joint_velocities(J, v_world, self._vlim, self.dls_lambda0, self.dls_w0)
 
     def step(self, v_rig, dt: float | None = None, iteration: int = 0) -> StepResult:
-        """Move the rig by the twist ``v_rig`` (flange frame) for one camera frame ``dt`` (s)."""
+        """Move the rig by the twist ``v_rig`` (flange frame) for one camera frame ``dt`` (s); a
+        step move (:meth:`move`) with ``command='step'``."""
         if self._violation is not None:
             return self._result(None, {})
+        v_rig = self._delay(v_rig)
+        if self.command == "step":
+            return self.move(v_rig, self.step_period_s, iteration)
         dt = self.frame_period_s if dt is None else float(dt)
         n = self._substeps(dt)
         h = dt / n
@@ -326,13 +532,92 @@ class ArmPlant:
             viol, mg = self.monitor.check(iteration, self._time, full=(k == n - 1), sync=False)
             if k == n - 1 or viol is not None:
                 self._margins = mg
-            if viol is not None:
-                r.stop()
-                self._qdot_target = np.zeros(6)
-                self._q_ref = None
-                self._violation = viol
+            if viol is not None and self._stop_at(viol, mg, iteration):
                 break
-        return self._result(qdot, info)
+        if not self.enforce:
+            self._cf.note(None, self._margins, iteration)
+        return self._result(qdot, info, v_rig)
+
+    def move(self, v_rig, dt: float, iteration: int = 0) -> StepResult:
+        """One step move: the flange to ``T_world_flange @ se3_exp(v_rig * dt)``, at rest.
+
+        The target's joint configuration by the damped Newton IK from the current one
+        (:data:`STEP_IK_POS_TOL_M`, :data:`STEP_IK_ROT_TOL_DEG`; a target it cannot reach is a
+        ``workspace`` violation, bound ``ik_unreachable``), then the synchronised joint-space move
+        of :func:`joint_move_profile` at the URDF velocity limits and ``step_accel_limits``, every
+        limit checked at ``ceil(duration * physics_hz)`` substeps along it (the last one a full
+        check). The arm ends exactly at the IK solution with zero joint velocities; the plant's
+        clock advances by the duration (``StepResult.duration``). Obstacles stand where they
+        were at the move's start."""
+        if self._violation is not None:
+            return self._result(None, {})
+        r = self.robot
+        q0, T0, _ = self._here()
+        T_target = T0 @ se3_exp(np.asarray(v_rig, dtype=float) * float(dt))
+        q1, ep, er = _newton_ik(r, T_target, q0, STEP_IK_MAX_ITER, STEP_IK_POS_TOL_M, STEP_IK_ROT_TOL_DEG)
+        r.set_joint_positions(q0)
+        info = {"ik_residual_mm": 1e3 * ep, "ik_residual_deg": er}
+        self.monitor.sync_obstacles()
+        if not (ep < STEP_IK_POS_TOL_M and er < STEP_IK_ROT_TOL_DEG):
+            viol = Violation("workspace", int(iteration), self._time,
+                             {"bound": "ik_unreachable", "value": 1e3 * ep, "limit": 1e3 * STEP_IK_POS_TOL_M,
+                              "by": 1e3 * ep - 1e3 * STEP_IK_POS_TOL_M, "residual_deg": er,
+                              "target": T_target.tolist()}, [float(x) for x in q0], T0.tolist())
+            if self._stop_at(viol, self._margins, iteration):
+                return self._result(None, info, v_rig, 0.0)
+        duration, s_of = joint_move_profile(q1 - q0, self._vlim, self.step_accel_limits)
+        n = max(1, int(math.ceil(duration * self.physics_hz - 1e-9)))
+        info["substeps"] = n
+        t_start = self._time
+        for k in range(1, n + 1):
+            tau = duration * k / n
+            q = q1 if k == n else q0 + s_of(tau) * (q1 - q0)
+            r.set_joint_positions(q)
+            self._time = t_start + tau
+            viol, mg = self.monitor.check(iteration, self._time, full=(k == n), sync=False)
+            if k == n or viol is not None:
+                self._margins = mg
+            if viol is not None and self._stop_at(viol, mg, iteration):
+                return self._result(None, info, v_rig, tau)
+        r.stop()
+        if not self.enforce:
+            self._cf.note(None, self._margins, iteration)
+        return self._result(None, info, v_rig, duration)
+
+
+def joint_move_profile(dq, velocity_limits, accel_limits):
+    """A synchronised point-to-point joint move: every joint follows ``q0 + s(t) dq`` with one
+    trapezoidal profile s: 0 -> 1 whose peak rate and acceleration are the largest that keep every
+    joint within its velocity and acceleration limits (``|dq_i| s' <= v_i``,
+    ``|dq_i| s'' <= a_i``): a triangle when the move is too short to reach the peak rate.
+
+    Returns:
+        (duration in s, s as a function of t in [0, duration]); (0, s = 1) for dq = 0.
+    """
+    d = np.abs(np.asarray(dq, dtype=float))
+    if not np.any(d > 0.0):
+        return 0.0, lambda t: 1.0
+    moving = d > 0.0
+    sv = float(np.min(np.asarray(velocity_limits, float)[moving] / d[moving]))   # peak ds/dt
+    sa = float(np.min(np.asarray(accel_limits, float)[moving] / d[moving]))      # ds/dt^2
+    if sv * sv / sa >= 1.0:                      # triangle: accelerate to s = 1/2, decelerate
+        ta = math.sqrt(1.0 / sa)
+        duration, sv, tc = 2.0 * ta, sa * ta, 0.0
+    else:
+        ta = sv / sa
+        tc = 1.0 / sv - ta                       # cruise
+        duration = 2.0 * ta + tc
+
+    def s_of(t: float) -> float:
+        t = min(max(float(t), 0.0), duration)
+        if t < ta:
+            return 0.5 * sa * t * t
+        if t <= ta + tc:
+            return 0.5 * sa * ta * ta + sv * (t - ta)
+        u = duration - t
+        return 1.0 - 0.5 * sa * u * u
+
+    return duration, s_of
 
 
 # ---------------------------------------------------------------------- initial poses

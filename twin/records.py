@@ -240,6 +240,12 @@ class StepRecord:
         violation: the violation the step ended in, else None.
         timings_ms: this iteration's stage times.
         extra: facts of the control law (method-specific, JSON-able scalars).
+        alignment_t, alignment_r: cosines of ``v_rig`` with the goal's twist
+            xi = log(T_rig^-1 T_desired), translation and rotation parts
+            (:func:`twin.metrics.twist_alignment`; NaN where a part is zero).
+        v_applied: the twist the plant applied this iteration (with command latency the one of an
+            earlier image), None when none was applied.
+        move_s: the duration of this iteration's move (``plant.command: step``), else None.
     """
 
     iteration: int
@@ -255,6 +261,10 @@ class StepRecord:
     violation: Violation | None = None
     timings_ms: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    alignment_t: float = math.nan
+    alignment_r: float = math.nan
+    v_applied: np.ndarray | None = None
+    move_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -282,7 +292,9 @@ class RunInfo:
 
 @dataclass
 class RunResult:
-    """How the loop ended (see twin.servo for the outcomes)."""
+    """How the loop ended (see twin.servo for the outcomes); ``would_have_stopped``: with the
+    limit stops off (``safety.enforce: false``), the first limit the plant would have stopped at
+    (:meth:`twin.plants.Crossing.to_dict`), else None."""
 
     outcome: str
     iterations: int
@@ -293,6 +305,7 @@ class RunResult:
     reason: str
     wall_time_s: float
     timings_ms: dict
+    would_have_stopped: dict | None = None
 
 
 # ---------------------------------------------------------------------------------- summary.json
@@ -339,6 +352,16 @@ def _violation(v, name):
     return None if v is None else Violation.from_dict(v)
 
 
+def _would_have_stopped(v, name):
+    """``{violation, by, unit, max_by, max_iteration}``: the violation record is checked."""
+    if v is None:
+        return None
+    if not isinstance(v, dict) or "violation" not in v:
+        raise ValueError(f"{name} is not a mapping with a 'violation' record")
+    Violation.from_dict(v["violation"])
+    return v
+
+
 #: summary.json fields: name -> (reader, required). Readers raise ValueError / RecordError.
 _SUMMARY_FIELDS = {
     "experiment": (_str, True), "method": (_str, True), "plant": (_str, True), "scene": (_str, True),
@@ -350,7 +373,8 @@ _SUMMARY_FIELDS = {
     "wall_time_s": (_float, True), "iterations_per_s": (_opt_float, False), "timings_ms": (_dict, False),
     "T_world_desired": (_pose, False), "T_world_start": (_pose, False), "T_world_final": (_pose, False),
     "q_desired": (_list_or_none, False), "q_start": (_list_or_none, False), "configuration": (_dict, False),
-    "versions": (_dict, False), "extra_final": (_dict, False),
+    "versions": (_dict, False), "extra_final": (_dict, False), "alignment": (_dict, False),
+    "move_s": (_dict, False), "would_have_stopped": (_would_have_stopped, False),
 }
 
 
@@ -376,6 +400,13 @@ class RunSummary:
         configuration: every resolved setting of the run (JSON).
         versions: package versions.
         extra_final: the control law's last step facts (method-specific).
+        alignment: cosines of the commanded twist with the goal's twist xi (translation ``t``,
+            rotation ``r``) at the ``start``, their ``mean`` over the run and at the ``end``:
+            ``{start: {t, r}, mean: {t, r}, end: {t, r}}`` (null where undefined).
+        move_s: ``plant.command: step``: the move durations ``{mean, max, total}`` (s), else None.
+        would_have_stopped: a run with the limit stops off (``safety.enforce: false``): the first
+            limit it crossed ``{violation, by, unit, max_by, max_iteration}`` (by how much at
+            detection, and the most it was crossed by over the run), else None.
     """
 
     experiment: str
@@ -408,6 +439,9 @@ class RunSummary:
     configuration: dict | None = None
     versions: dict | None = None
     extra_final: dict | None = None
+    alignment: dict | None = None
+    move_s: dict | None = None
+    would_have_stopped: dict | None = None
     format: str = RUN_FORMAT
 
     def to_dict(self) -> dict:

@@ -31,6 +31,8 @@ from twin.yamlio import read_yaml
 SCENES = SCENE_NAMES + (ANALYTIC,)
 PLANTS = ("arm", "free")
 ARM_MODES = ("physics", "kinematic")
+#: How the plant takes each image's twist (twin.plants): streamed as a velocity, or a step move.
+PLANT_COMMANDS = ("velocity", "step")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
 #: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
 SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "method_options", "camera", "feature",
@@ -122,6 +124,11 @@ class PlantSpec:
             (the flange pose of 'ready' where the scene has a robot mount, else the centre of its
             first free box with the lenses horizontal).
         substeps: arm: physics (or kinematic) substeps per camera frame.
+        command: 'velocity' (each twist applied for a frame period while the next image is taken)
+            or 'step' (the authors' loop: the rig moves by exp(v * step_period_s) and settles
+            before the next image; twin.plants).
+        step_period_s: the step period dt of 'step' (s; the authors' code: 0.3 s).
+        latency_frames: 'velocity': 1 applies image k's twist at frame k+1.
     """
 
     kind: str = "arm"
@@ -129,10 +136,24 @@ class PlantSpec:
     desired_joints_deg: tuple[float, float, float, float, float, float] | None = None
     desired_pose: Displacement | None = None
     substeps: int = 8
+    command: str = "velocity"
+    step_period_s: float = 0.3
+    latency_frames: int = 0
+
+    #: Fields written by :meth:`RunSpec.to_doc` only when they differ from these defaults.
+    OPTIONAL = {"command": "velocity", "step_period_s": 0.3, "latency_frames": 0}
 
     def __post_init__(self):
         choice(self.kind, "kind", PLANTS)
         choice(self.mode, "mode", ARM_MODES)
+        choice(self.command, "command", PLANT_COMMANDS)
+        object.__setattr__(self, "step_period_s", number(self.step_period_s, "step_period_s", lo=0.0, lo_open=True,
+                                                         hi=10.0, unit="s"))
+        object.__setattr__(self, "latency_frames", number(self.latency_frames, "latency_frames", lo=0, hi=1,
+                                                          integer=True))
+        if self.command == "step" and self.latency_frames:
+            raise FieldError("latency_frames", "0 with command 'step' (the arm settles before each image)",
+                             self.latency_frames)
         if self.desired_joints_deg is not None:
             if self.kind != "arm":
                 raise FieldError("desired_joints_deg", "no desired_joints_deg for plant.kind 'free' (it takes desired_pose)",
@@ -228,6 +249,7 @@ class RunSpec:
         rev = {f: k for k, f in LightOverrides.FILE_KEYS.items()}
         render.update({rev[k]: v for k, v in self.scene.light.to_dict().items()})
         plant = {"kind": self.plant.kind, "mode": self.plant.mode, "substeps": self.plant.substeps}
+        plant.update({k: getattr(self.plant, k) for k, d in PlantSpec.OPTIONAL.items() if getattr(self.plant, k) != d})
         if self.plant.desired_joints_deg is not None:
             plant["desired_joints_deg"] = list(self.plant.desired_joints_deg)
         if self.plant.desired_pose is not None:
@@ -237,6 +259,8 @@ class RunSpec:
         if self.camera.calib is not None:
             camera["calib"] = self.camera.calib
         safety = self.safety.to_dict()
+        if safety.get("enforce") is True:            # the default, left out as before the field existed
+            del safety["enforce"]
         scene = {"name": self.scene.name, "seed": self.scene.seed}
         if self.scene.params:
             scene["params"] = copy.deepcopy(self.scene.params)
@@ -367,7 +391,8 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         render = keys(doc.get("render"), "render", (), RENDER_KEYS)
         light_doc = {k: v for k, v in render.items() if k in LightOverrides.FILE_KEYS}
         pl = keys(doc.get("plant", {"kind": "arm"}), "plant", ("kind",),
-                  ("mode", "desired_joints_deg", "desired_pose", "substeps"))
+                  ("mode", "desired_joints_deg", "desired_pose", "substeps", "command", "step_period_s",
+                   "latency_frames"))
         events_doc = sequence(doc.get("events"), "events", max_len=MAX_EVENTS)
         paper = _paper(path, doc.get("paper"))
         seed = number(doc.get("seed", 0), "seed", lo=0, hi=2**63 - 1, integer=True)

@@ -168,6 +168,9 @@ class SafetyConfig:
         self_collision_links: links taking part in self-collision checks.
         self_collision_excluded: link pairs never checked (see DEFAULT_SELF_COLLISION_EXCLUDED).
         env_collision_links: links checked against the obstacles.
+        enforce: a violation stops the plant (default). False: the limits-off counterfactual --
+            every limit is still checked, the first violation is recorded
+            (:attr:`twin.plants.ArmPlant.would_have_stopped`) and the arm moves on.
     """
     joint_margin_deg: float = 2.0
     manipulability_min: float = 0.005
@@ -182,6 +185,7 @@ class SafetyConfig:
     self_collision_links: tuple[str, ...] = SELF_COLLISION_LINKS
     self_collision_excluded: tuple[tuple[str, str], ...] = DEFAULT_SELF_COLLISION_EXCLUDED
     env_collision_links: tuple[str, ...] = ENV_COLLISION_LINKS
+    enforce: bool = True
 
     def __post_init__(self):
         def put(name, v):
@@ -206,6 +210,7 @@ class SafetyConfig:
         if self.query_distance_m <= max(self.self_collision_margin_m, self.env_collision_margin_m):
             raise FieldError("query_distance_m", "more than the collision margins", self.query_distance_m)
         put("check_self_collision", boolean(self.check_self_collision, "check_self_collision"))
+        put("enforce", boolean(self.enforce, "enforce"))
         for k in ("self_collision_links", "env_collision_links"):
             v = getattr(self, k)
             if isinstance(v, str) or not hasattr(v, "__iter__"):

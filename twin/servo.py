@@ -1,5 +1,10 @@
 """The servo loop: acquire -> feature -> L_Theta -> v -> plant -> limits -> StepRecord.
 
+Time: image k is taken at ``k * frame_period_s``, except with a plant that settles after every
+move (``plant.command == 'step'``): then at the plant's clock, which each move advances by its
+duration. Every StepRecord carries the alignment of its twist with the goal's twist
+(:func:`twin.metrics.twist_alignment`), a diagnostic only: the law never sees the goal pose.
+
 The loop knows no renderer, robot or Rerun: it is handed an ``acquire`` callable, a plant, the
 control law and sinks. Sinks receive ``on_start(RunInfo)``, ``on_step(StepRecord)`` for every
 iteration and ``on_end(RunResult)`` exactly once, also when the run is interrupted or fails.
@@ -27,6 +32,7 @@ import numpy as np
 
 from twin.control import DegenerateInteraction
 from twin.metrics import converged as cs_criterion
+from twin.metrics import twist_alignment
 from twin.records import OUTCOMES, PoseError, RunInfo, RunResult, StepRecord  # noqa: F401 - the loop's records
 from twin.validate import number, optional_number
 
@@ -191,7 +197,9 @@ def run_loop(
             current state.
         plant: moves the rig (``step(v_rig, dt, iteration)`` returns an object with
             ``T_world_rig``, ``violation`` (a :class:`twin.records.Violation` or None), ``q`` and
-            ``margins``).
+            ``margins``, optionally ``v_applied`` and ``duration``); a plant with ``command ==
+            'step'`` also gives the clock (``time``); ``would_have_stopped`` (optional): the
+            limits-off crossing, recorded in the result.
         servo: the control law with its desired acquisition: ``servo.step(images, ranges)``.
         T_world_desired: desired rig pose (for the pose-error metrics only: the law never sees it).
         config: :class:`LoopConfig`.
@@ -212,12 +220,13 @@ def run_loop(
     outcome, reason, violation = "max_iterations", f"no stop rule met within {config.max_iterations} iterations", None
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
+    stepped = getattr(plant, "command", "velocity") == "step"
     try:
         for it in range(config.max_iterations):
             if stop.is_set():
                 outcome, reason = "interrupted", f"interrupted by {stop.signal_name}"
                 break
-            time_s = it * config.frame_period_s
+            time_s = float(plant.time) if stepped else it * config.frame_period_s
             T = np.asarray(plant.rig_pose(), dtype=float)
             ta = time.perf_counter()
             acq = acquire(it, time_s)
@@ -253,13 +262,17 @@ def run_loop(
                     res = plant.step(v, config.frame_period_s, it)
             td = time.perf_counter()
             viol = None if res is None else getattr(res, "violation", None)
+            cos_t, cos_r = twist_alignment(v, T, T_world_desired)
+            v_applied = None if res is None else getattr(res, "v_applied", None)
             rec = StepRecord(
                 iteration=it, time_s=time_s, T_world_rig=T, error=err, cost=cost, cond=cond, v_rig=np.asarray(v, float),
                 images=images, q=None if res is None else _tolist(getattr(res, "q", None)),
                 margins={} if res is None else dict(getattr(res, "margins", {}) or {}),
                 violation=viol,
                 timings_ms={"acquire": 1e3 * (tb - ta), "control": 1e3 * (tc - tb), "plant": 1e3 * (td - tc)},
-                extra=extra,
+                extra=extra, alignment_t=cos_t, alignment_r=cos_r,
+                v_applied=None if v_applied is None else np.asarray(v_applied, float),
+                move_s=None if res is None else getattr(res, "duration", None),
             )
             for s in sinks:
                 s.on_step(rec)
@@ -293,10 +306,12 @@ def run_loop(
         T_final = np.asarray(plant.rig_pose(), dtype=float)
         final = PoseError.between(T_final, T_world_desired)
         n = max(it, 1)
+        crossing = getattr(plant, "would_have_stopped", None)
         result = RunResult(
             outcome=outcome, iterations=it, T_world_final=T_final, final_error=final, converged=cs_criterion(final),
             violation=violation, reason=reason, wall_time_s=time.perf_counter() - t0,
             timings_ms={k: 1e3 * v / n for k, v in {**totals, **sub}.items()},
+            would_have_stopped=None if crossing is None else crossing.to_dict(),
         )
         first = None
         for s in sinks:                 # every sink closes its outputs, even if another one fails

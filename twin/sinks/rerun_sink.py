@@ -7,6 +7,9 @@ Entities:
     velocity                                       twist sent to the plant (rig frame): vx vy vz wx wy wz
     pose_error/{tx,ty,tz}_mm, pose_error/{rx,ry,rz}_deg
     conditioning/cond                              cond(L_Theta)
+    alignment/{t,r}                                cosines of the twist with the goal's twist xi =
+                                                   log(T_rig^-1 T_desired), translation and rotation
+    plant/move_s                                   a step move's duration (``plant.command: step``)
     safety/<margin>                                limit margins reported by the plant (SI: m, rad, m^3);
                                                    names of the closest pair / joint / bound as TextLog
     joints/<joint>_deg                             joint positions (arm runs)
@@ -68,7 +71,8 @@ def blueprint(robot: bool = False):
     images = rrb.Grid(*[rrb.Spatial2DView(origin=f"/images/{lens}/{kind}", name=f"{lens} {kind}")
                         for lens in LENS for kind in IMAGE_KINDS], grid_columns=3, name="lenses")
     cell = rrb.Spatial3DView(origin="/world", name="cell")
-    tabs = [rrb.TimeSeriesView(origin="/conditioning", name="cond(L)")]
+    tabs = [rrb.TimeSeriesView(origin="/conditioning", name="cond(L)"),
+            rrb.TimeSeriesView(origin="/alignment", name="alignment cos(v, xi)")]
     if robot:
         tabs.append(rrb.TimeSeriesView(origin="/joints", name="joints (deg)"))
     tabs.append(rrb.TextLogView(origin="/events", name="events"))
@@ -253,6 +257,11 @@ class RerunSink(Sink):
         if np.isfinite(r.cond):
             rec.log("conditioning/cond", rr.Scalars(r.cond))
         rec.log("velocity", rr.Scalars(np.asarray(r.v_rig, dtype=float)))
+        for name, c in (("t", r.alignment_t), ("r", r.alignment_r)):
+            if np.isfinite(c):
+                rec.log(f"alignment/{name}", rr.Scalars(float(c)))
+        if r.move_s is not None:
+            rec.log("plant/move_s", rr.Scalars(float(r.move_s)))
         for k, name in enumerate(("tx", "ty", "tz")):
             rec.log(f"pose_error/{name}_mm", rr.Scalars(r.error.t_mm[k]))
         for k, name in enumerate(("rx", "ry", "rz")):

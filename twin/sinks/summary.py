@@ -4,8 +4,10 @@
 interrupted or failed one) and, every ``checkpoint_every`` iterations while it goes on, as a
 checkpoint with outcome 'incomplete' together with the trace so far -- so a run killed at any
 moment leaves a valid summary and trace of what it did. ``trace.npz``: per-iteration arrays
-(iteration, time_s, T_world_rig, q, cost, cond, v_rig, err_t_mm, err_r_deg and every safety
-margin as ``margin/<name>``). ``images/``: desired, initial and final acquisitions (PNG, 8-bit).
+(iteration, time_s, T_world_rig, q, cost, cond, v_rig, err_t_mm, err_r_deg, alignment_t,
+alignment_r (cosines of v_rig with the goal's twist), v_applied (the twist the plant applied),
+move_s (step moves' durations, ``plant.command: step``) and every safety margin as
+``margin/<name>``). ``images/``: desired, initial and final acquisitions (PNG, 8-bit).
 """
 
 from __future__ import annotations
@@ -39,6 +41,30 @@ def versions() -> dict:
 def _finite_or_none(x):
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def alignment_summary(cos_t, cos_r) -> dict | None:
+    """``{start, mean, end}`` of the per-iteration alignment cosines, each ``{t, r}`` (None where
+    undefined: a zero twist part; the mean over the iterations where it is defined)."""
+    t, r = np.asarray(cos_t, float), np.asarray(cos_r, float)
+    if not t.size:
+        return None
+
+    def mean(a):
+        a = a[np.isfinite(a)]
+        return float(a.mean()) if a.size else None
+
+    return {"start": {"t": _finite_or_none(t[0]), "r": _finite_or_none(r[0])},
+            "mean": {"t": mean(t), "r": mean(r)},
+            "end": {"t": _finite_or_none(t[-1]), "r": _finite_or_none(r[-1])}}
+
+
+def move_summary(durations) -> dict | None:
+    """``{mean, max, total}`` of the step moves' durations (s), None without step moves."""
+    d = np.array([x for x in durations if x is not None], float)
+    if not d.size:
+        return None
+    return {"mean": float(d.mean()), "max": float(d.max()), "total": float(d.sum())}
 
 
 class SummarySink(Sink):
@@ -93,7 +119,14 @@ class SummarySink(Sink):
             "v_rig": np.array([r.v_rig for r in rows]).reshape(n, 6),
             "err_t_mm": np.array([r.error.t_mm for r in rows]).reshape(n, 3),
             "err_r_deg": np.array([r.error.r_deg for r in rows]).reshape(n, 3),
+            "alignment_t": np.array([r.alignment_t for r in rows], dtype=float),
+            "alignment_r": np.array([r.alignment_r for r in rows], dtype=float),
         }
+        if any(r.v_applied is not None for r in rows):
+            arr["v_applied"] = np.array([r.v_applied if r.v_applied is not None else [np.nan] * 6 for r in rows],
+                                        dtype=float).reshape(n, 6)
+        if any(r.move_s is not None for r in rows):
+            arr["move_s"] = np.array([np.nan if r.move_s is None else r.move_s for r in rows], dtype=float)
         if any(r.q is not None for r in rows):
             arr["q"] = np.array([r.q if r.q is not None else [np.nan] * 6 for r in rows], dtype=float)
         for k in self.margin_keys:
@@ -110,7 +143,7 @@ class SummarySink(Sink):
         return arr
 
     def _summary(self, outcome, reason, iterations, T_final, final_error: PoseError, violation, wall_time_s,
-                 timings_ms, extra) -> RunSummary:
+                 timings_ms, extra, would_have_stopped=None) -> RunSummary:
         from twin.metrics import converged
 
         info = self.info
@@ -136,7 +169,9 @@ class SummarySink(Sink):
             T_world_desired=info.T_world_desired if info else None, T_world_start=info.T_world_start if info else None,
             T_world_final=np.asarray(T_final, float), q_desired=info.q_desired if info else None,
             q_start=info.q_start if info else None, configuration=info.config if info else None,
-            versions=self._versions, extra_final=dict(extra) if extra else None)
+            versions=self._versions, extra_final=dict(extra) if extra else None,
+            alignment=alignment_summary([r.alignment_t for r in rows], [r.alignment_r for r in rows]),
+            move_s=move_summary([r.move_s for r in rows]), would_have_stopped=would_have_stopped)
 
     def _write(self, summary: RunSummary) -> None:
         if self.rows:
@@ -147,7 +182,7 @@ class SummarySink(Sink):
     def on_end(self, result):
         s = self._summary(result.outcome, result.reason, result.iterations, result.T_world_final, result.final_error,
                           result.violation, result.wall_time_s, result.timings_ms,
-                          self.rows[-1].extra if self.rows else None)
+                          self.rows[-1].extra if self.rows else None, getattr(result, "would_have_stopped", None))
         if self.rows:
             write_images(self.out_dir, "final", self.last_images)
         self._write(s)

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from twin.control import ControlConfig
 from twin.photometric import METHODS, FeatureConfig
 from twin.realism import SensorConfig
@@ -432,6 +434,30 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
     return spec
 
 
+def limits_off_spec(spec: RunSpec) -> RunSpec:
+    """The limits-off counterfactual of a run: the same plant from the same start, every limit
+    checked but none stopping it (``safety.enforce: false``)."""
+    return spec.with_fields({"safety.enforce": False})
+
+
+def free_rig_spec(spec: RunSpec, T_world_desired, T_world_start) -> RunSpec:
+    """The free-rig counterfactual of a run: the camera alone (``plant.kind: free``) between the
+    run's desired and start rig poses (an arm run's come from q* and its IK-exact start), with the
+    run's loop, law, sensor and scene; the run's unknowns are left out (a single run)."""
+    from twin.geometry import invert, pose_to_tu
+
+    T_d, T_s = np.asarray(T_world_desired, float), np.asarray(T_world_start, float)
+    td, rd = pose_to_tu(T_d)
+    t, r = pose_to_tu(invert(T_d) @ T_s)
+    doc = spec.to_doc()
+    doc.pop("uncertain", None)
+    plant = {k: v for k, v in doc["plant"].items() if k not in ("kind", "desired_joints_deg", "desired_pose")}
+    plant.update(kind="free", desired_pose={"t_m": td.tolist(), "thetau_deg": rd.tolist()})
+    doc["plant"] = plant
+    doc["displacement"] = {"t_m": t.tolist(), "thetau_deg": r.tolist()}
+    return parse_run(doc, spec.source)
+
+
 def load_run(path) -> RunSpec:
     """Read and validate a run file."""
     path = Path(path)
@@ -447,4 +473,5 @@ def runs_dir() -> Path:
 
 
 __all__ = ["RunSpec", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec", "CameraSpec",
-           "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES"]
+           "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES", "limits_off_spec",
+           "free_rig_spec"]

@@ -24,7 +24,9 @@ from twin.sinks.summary import SummarySink
 
 
 def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
-    """Every resolved setting of a run, as its summary records it."""
+    """Every resolved setting of a run, as its summary records it; ``run``: the run file as
+    resolved (:meth:`RunSpec.to_doc`, the unknowns' values in place), from which the run can be
+    run again (``twin analyze --counterfactual``)."""
     return {
         "run_file": spec.source,
         "experiment": spec.experiment,
@@ -42,6 +44,7 @@ def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
         "sensor": cell.sensor.describe(),
         "seed": spec.seed,
         "n_pixels": getattr(getattr(servo, "feature", None), "n_pixels", None),
+        "run": spec.to_doc(),
     }
 
 

@@ -21,12 +21,15 @@ holds the cross-method comparison per experiment and every run has its own repor
     * the photometric error ||e||^2 (eq. 9) and the pose error over the iterations;
     * the desired, initial and final (for a violation: last, at-violation) acquisitions and their
       differences with the desired one;
-    * what was missing from the run directory (trace.npz, images, joint positions...).
+    * what was missing from the run directory (trace.npz, images, joint positions...);
+    * for a run a limit stopped, its counterfactuals (:mod:`twin.apps.analyze.counterfactual`):
+      whether and where it converges with the limit stops off, and as a free rig, and by how much
+      the limit was crossed. ``--counterfactual`` runs those not on disk yet.
 
 Whatever the run's outcome, and with parts of the run directory missing, a report is written; only
 a DIR without any summary.json is refused (:class:`AnalyzeError`, exit code 2 on the command line).
 
-Python: ``analyze(path, out=None) -> Path`` (the report.md written).
+Python: ``analyze(path, out=None, counterfactual=False) -> Path`` (the report.md written).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from pathlib import Path
 
 import click
 
+from twin.apps.analyze.counterfactual import run_counterfactuals
 from twin.apps.analyze.facts import REFERENCE_METHOD, _pick_reference, _same_start
 from twin.apps.analyze.text import cause_sentence, replay_report, safe_run_report  # noqa: F401 - the analysis' words
 from twin.rundir import RunDir, find_run_dirs, read_run
@@ -51,12 +55,14 @@ class AnalyzeError(InputError):
 
 
 # ---------------------------------------------------------------------- entry point
-def analyze(path, out=None) -> Path:
+def analyze(path, out=None, counterfactual: bool = False) -> Path:
     """Analyse a run directory or a replay directory; returns the path of the report.md written.
 
     Args:
         path: a run directory (holds summary.json) or a directory of run directories.
         out: report directory (default ``path/analysis``).
+        counterfactual: first run the counterfactuals of every run a limit stopped (those not on
+            disk yet; :func:`twin.apps.analyze.counterfactual.run_counterfactuals`).
 
     Raises:
         AnalyzeError: ``path`` is not a directory, or holds no summary.json at any depth <= 2.
@@ -67,6 +73,8 @@ def analyze(path, out=None) -> Path:
     out = Path(out) if out is not None else root / "analysis"
     if (root / "summary.json").is_file():
         run = read_run(root)
+        if counterfactual:
+            run.notes.extend(run_counterfactuals(run))
         ref, note = None, ""
         sib = root.parent / f"{run.experiment}-{REFERENCE_METHOD}"
         if run.method != REFERENCE_METHOD and (sib / "summary.json").is_file() and sib.resolve() != root.resolve():
@@ -88,6 +96,9 @@ def analyze(path, out=None) -> Path:
         raise AnalyzeError(root, "no summary.json here or in its subdirectories" + hint)
     out.mkdir(parents=True, exist_ok=True)
     runs = [read_run(d) for d in runs_dirs]
+    if counterfactual:
+        for r in runs:
+            r.notes.extend(run_counterfactuals(r))
     groups: dict[str, list[RunDir]] = {}
     for r in runs:
         groups.setdefault(r.experiment, []).append(r)
@@ -101,12 +112,15 @@ def analyze(path, out=None) -> Path:
 @click.command("analyze")
 @click.argument("path", metavar="DIR", type=click.Path(file_okay=False))
 @click.option("--out", default=None, type=click.Path(file_okay=False), help="report directory [default: DIR/analysis]")
-def analyze_command(path, out):
+@click.option("--counterfactual", is_flag=True,
+              help="first run, for every run a limit stopped, the same run with the limit stops off and the free rig "
+                   "(into <run dir>/counterfactual/; those on disk are reused)")
+def analyze_command(path, out, counterfactual):
     """Failure analysis of a run directory or a replay directory: report.md with PNG plots."""
     from twin.apps.cliutil import fail
 
     try:
-        report = analyze(path, out)
+        report = analyze(path, out, counterfactual=counterfactual)
     except AnalyzeError as exc:
         fail(str(exc))
     click.echo(str(report))

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.apps.analyze import plots
+from twin.apps.analyze.counterfactual import counterfactual_lines
 from twin.apps.analyze.facts import (COMPARISON_HEAD, COMPARISON_NOTE, REFERENCE_METHOD, _method_key, _same_start,
                                      closest_approaches, comparison_rows, run_metrics, safety_limits,
                                      urdf_joint_limits, violation_facts)
@@ -116,6 +117,10 @@ def run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: 
         md += [""] + ([("; ".join(extra)) + "."] if extra else []) + [""]
     else:
         md += ["## Cause", "", f"No limit was hit. The run ended {outcome_sentence(run)}.", ""]
+    try:
+        md += counterfactual_lines(run)
+    except Exception as exc:  # noqa: BLE001 - the report goes on without the section
+        notes.append(f"the counterfactuals could not be read ({type(exc).__name__}: {exc})")
 
     # --- closest approaches
     md += ["## Closest approach to each limit", ""]

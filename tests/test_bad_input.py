@@ -119,6 +119,10 @@ SECTIONS = [
     (["plant", "substeps"], 1_000_000_000, "plant.substeps"),
     (["feature", "blur_sigma_px"], 1.0e6, "feature.blur_sigma_px"),
     (["title"], "y" * 100_000, "title"),
+    (["plant", "command"], "jump", "plant.command"),
+    (["plant", "step_period_s"], 0.0, "plant.step_period_s"),
+    (["plant", "latency_frames"], 2, "plant.latency_frames"),
+    (["safety"], {"enforce": "no"}, "safety.enforce"),
 ]
 
 

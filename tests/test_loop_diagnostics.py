@@ -142,6 +142,18 @@ def test_free_rig_counterfactual_and_the_report(stopped):
     assert "## Without the limits" in text and "limits-off" in text and "free-rig" in text
     assert "(the limit that stopped the run)" in text
     assert "workspace: rig left the cell box at z_min by" in text
+    assert "## Twist against the goal" in text and "at the start" in text
+
+
+def test_summaries_without_the_new_fields_still_read(stopped):
+    _, s, run_dir, _ = stopped
+    doc = json.loads((run_dir / "summary.json").read_text())
+    for k in ("alignment", "move_s", "would_have_stopped"):
+        doc.pop(k)
+    old = RunSummary.from_dict(doc)
+    assert old.format == "twin-run/1" and old.alignment is None and old.would_have_stopped is None
+    with pytest.raises(Exception, match="would_have_stopped"):
+        RunSummary.from_dict({**doc, "would_have_stopped": {"by": 1.0}})
 
 
 def test_free_rig_spec_keeps_the_poses_and_the_loop():

@@ -142,8 +142,12 @@ class Cell:
 
     def acquire(self, iteration: int = 0, time_s: float | None = None) -> list:
         """One acquisition at the plant's current pose and scene time ``time_s`` (default: the
-        iteration's frame time), through the sensor model: [LensImage c1, LensImage c2]."""
-        time_s = iteration * self.spec.loop.frame_period_s if time_s is None else float(time_s)
+        iteration's frame time; with step moves, ``plant.command: step``, the plant's clock),
+        through the sensor model: [LensImage c1, LensImage c2]."""
+        if time_s is None:
+            stepped = self.spec.plant.command == "step"
+            time_s = float(self.plant.time) if stepped else iteration * self.spec.loop.frame_period_s
+        time_s = float(time_s)
         if self.offloaded:
             return self._acquire_offloaded(iteration, time_s)
         t0 = time.perf_counter()

@@ -201,6 +201,9 @@ def run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: 
         c0, c1 = s.cost_initial, s.cost_final
         md += [f"No per-iteration cost (trace missing); summary.json: initial {sig(c0, 3)}, final {sig(c1, 3)}.", ""]
 
+    # --- the twist against the goal's, and the step moves
+    md += loop_lines(s)
+
     # --- acquisitions
     md += ["## Acquisitions", ""]
     rows, stats = plots.acquisition_rows(run)
@@ -225,6 +228,23 @@ def run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: 
     text = "\n".join(md)
     (out_dir / "report.md").write_text(text)
     return text
+
+
+def loop_lines(s) -> list[str]:
+    """The alignment of the twists with the goal's twist and the step moves' durations, in words
+    (nothing for a summary that records neither)."""
+    a, m = s.alignment, s.move_s
+    if not a and not m:
+        return []
+    md = ["## Twist against the goal", ""]
+    if a:
+        cell = lambda k: " / ".join(num(a.get(k, {}).get(x), "+.2f") for x in ("t", "r"))  # noqa: E731
+        md += [f"Cosine of the commanded twist with the goal's twist ξ = log(T_rig⁻¹ T_desired), translation / "
+               f"rotation: {cell('start')} at the start, {cell('mean')} on average, {cell('end')} at the end.", ""]
+    if m:
+        md += [f"Step moves: {num(m.get('mean'), '.3f')} s on average, {num(m.get('max'), '.3f')} s at most, "
+               f"{num(m.get('total'), '.1f')} s in all.", ""]
+    return md
 
 
 def safe_run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: str = "") -> str:

@@ -164,3 +164,18 @@ def test_free_rig_limits_off_keeps_going():
     c = plant.would_have_stopped
     assert c.violation.detail["bound"] == "cell_box_x_max" and c.violation.iteration == 5
     assert c.by == pytest.approx(0.01) and c.max_by == pytest.approx(0.1 - 0.05) and c.max_iteration == 9
+
+
+def test_a_step_target_out_of_reach_is_a_workspace_violation(robot):
+    robot.set_joint_positions(robot.named_configuration("ready"))
+    plant = ArmPlant(robot, mode="kinematic", command="step", step_period_s=1.0)
+    plant.reset()
+    q0 = robot.joint_positions()
+    T = plant.rig_pose()
+    away = T[:3, 3] - robot.link_pose("link_2")[:3, 3]
+    v = np.concatenate([T[:3, :3].T @ (2.0 * away / np.linalg.norm(away)), np.zeros(3)])   # 2 m outwards
+    res = plant.step(v, iteration=3)
+    assert res.violation.kind == "workspace" and res.violation.detail["bound"] == "ik_unreachable"
+    assert res.violation.detail["value"] > 100.0 and res.duration == 0.0        # mm short; nothing moved
+    assert np.array_equal(robot.joint_positions(), q0)
+    assert "out of the arm's reach" in res.violation.message()

@@ -206,6 +206,9 @@ def violation_sentence(v: dict) -> str:
                 face = b[len("cell_box_"):]
                 return (f"workspace: rig left the cell box at {face} by {mm(dd['by'])} "
                         f"({face[0]} = {num(dd['value'], '.3f')} m, bound {num(dd['limit'], '.3f')} m)")
+            if b == "ik_unreachable":
+                return (f"workspace: a step's target is out of the arm's reach (IK residual {num(dd['value'], '.3f')} mm, "
+                        f"tolerance {sig(dd['limit'], 2)} mm)")
             if b in ("floor_height", "table_height"):
                 surf = "floor" if b == "floor_height" else "table top"
                 return (f"workspace: {dd.get('point', 'a rig point')} {mm(dd['value'])} above the {surf} "

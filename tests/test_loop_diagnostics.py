@@ -166,3 +166,18 @@ def test_free_rig_spec_keeps_the_poses_and_the_loop():
     np.testing.assert_allclose(pose_from_tu(f.displacement.t_m, f.displacement.thetau_deg), invert(Td) @ Ts,
                                atol=1e-12)
     assert limits_off_spec(spec).safety.enforce is False and spec.safety.enforce is True
+
+
+def test_the_loop_settings_are_valid_prior_paths():
+    import yaml
+
+    from twin.runfile import parse_run
+
+    doc = yaml.safe_load((runs_dir() / "real" / "exp1.yaml").read_text())
+    doc["uncertain"] = {"plant.command": {"choice": ["velocity", "step"]},
+                        "plant.step_period_s": {"uniform": [0.2, 0.5]}, "control.gain": {"uniform": [0.6, 1.5]},
+                        "plant.latency_frames": {"choice": [0, 1]}, "safety.enforce": {"choice": [True, False]}}
+    spec = parse_run(doc, "priors.yaml")
+    assert {u.path for u in spec.uncertain.items} >= {"plant.command", "plant.step_period_s", "control.gain"}
+    s = spec.with_fields({"plant.command": "step", "plant.step_period_s": 0.25, "control.gain": 1.2})
+    assert (s.plant.command, s.plant.step_period_s, s.control.gain) == ("step", 0.25, 1.2)

@@ -142,8 +142,11 @@ def test_arm_latency_and_step_validation(robot):
     r0 = plant.step(V, 1 / 30, 0)
     assert np.array_equal(r0.v_applied, np.zeros(6)) and np.array_equal(r0.T_world_rig, T0)
     assert np.array_equal(plant.step(2 * V, 1 / 30, 1).v_applied, V)
+    stepped = ArmPlant(robot, mode="kinematic", command="step", latency_frames=1)   # settles: no latency
+    stepped.reset()
+    assert np.array_equal(stepped.step(V, iteration=0).v_applied, V)
     with pytest.raises(ValueError, match="latency_frames"):
-        ArmPlant(robot, command="step", latency_frames=1)
+        ArmPlant(robot, latency_frames=2)
     with pytest.raises(ValueError, match="command"):
         FreeFlyingPlant(np.eye(4), command="jump")
 

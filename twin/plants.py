@@ -100,16 +100,15 @@ class Plant(Protocol):
 
 # ---------------------------------------------------------------------- shared: command, counterfactual
 def check_command(command: str, step_period_s: float, latency_frames: int) -> tuple[str, float, int]:
-    """The command settings of a plant, checked (ValueError naming the argument)."""
+    """The command settings of a plant, checked (ValueError naming the argument); the latency
+    applies to ``velocity`` only (a step move settles before the next image): 0 with ``step``."""
     if command not in COMMANDS:
         raise ValueError(f"command must be one of {', '.join(COMMANDS)}, not {command!r}")
     if not (isinstance(step_period_s, (int, float)) and 0.0 < float(step_period_s) <= 10.0):
         raise ValueError(f"step_period_s: expected a number in (0, 10] s, got {step_period_s!r}")
     if latency_frames not in (0, 1) or isinstance(latency_frames, bool):
         raise ValueError(f"latency_frames: expected 0 or 1, got {latency_frames!r}")
-    if command == "step" and latency_frames:
-        raise ValueError("latency_frames: 0 with command 'step' (the arm settles before each image)")
-    return command, float(step_period_s), int(latency_frames)
+    return command, float(step_period_s), 0 if command == "step" else int(latency_frames)
 
 
 class _Latency:

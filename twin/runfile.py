@@ -130,7 +130,8 @@ class PlantSpec:
             or 'step' (the authors' loop: the rig moves by exp(v * step_period_s) and settles
             before the next image; twin.plants).
         step_period_s: the step period dt of 'step' (s; the authors' code: 0.3 s).
-        latency_frames: 'velocity': 1 applies image k's twist at frame k+1.
+        latency_frames: 'velocity': 1 applies image k's twist at frame k+1 (ignored with 'step',
+            which settles before each image, so that both can be unknowns of one ensemble).
     """
 
     kind: str = "arm"
@@ -153,9 +154,7 @@ class PlantSpec:
                                                          hi=10.0, unit="s"))
         object.__setattr__(self, "latency_frames", number(self.latency_frames, "latency_frames", lo=0, hi=1,
                                                           integer=True))
-        if self.command == "step" and self.latency_frames:
-            raise FieldError("latency_frames", "0 with command 'step' (the arm settles before each image)",
-                             self.latency_frames)
+
         if self.desired_joints_deg is not None:
             if self.kind != "arm":
                 raise FieldError("desired_joints_deg", "no desired_joints_deg for plant.kind 'free' (it takes desired_pose)",

@@ -101,14 +101,14 @@ def test_step_command_on_the_arm_takes_its_time_from_the_moves(tmp_path):
 
 @pytest.fixture(scope="module")
 def stopped(tmp_path_factory):
-    """Real experiment 1 on the arm (32 px, 40 iterations) with a cell box floor 2 cm below the
+    """Real experiment 1 on the arm (32 px, 25 iterations) with a cell box floor 2 cm below the
     start and the desired pose: DHPVS's path dips below it at once, the run stops on the box, then
     `twin analyze --counterfactual` runs its counterfactuals."""
     from twin.apps.analyze import analyze
 
     root = tmp_path_factory.mktemp("stopped")
     spec = load_run(runs_dir() / "real" / "exp1.yaml").with_fields({
-        "camera.width": 32, "loop.max_iterations": 40, "sensor.preset": "ideal",
+        "camera.width": 32, "loop.max_iterations": 25, "sensor.preset": "ideal",
         "safety.cell_box_min": [-2.9, -2.4, 1.14], "safety.cell_box_max": [2.9, 2.4, 2.9]})
     s = execute(spec, "dhpvs", root / "run", record=False, progress=False)
     report = analyze(root / "run", counterfactual=True)

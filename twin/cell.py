@@ -144,8 +144,12 @@ class Cell:
 
     def acquire(self, iteration: int = 0, time_s: float | None = None) -> list:
         """One acquisition at the plant's current pose and scene time ``time_s`` (default: the
-        iteration's frame time), through the sensor model: [LensImage c1, LensImage c2]."""
-        time_s = iteration * self.spec.loop.frame_period_s if time_s is None else float(time_s)
+        iteration's frame time; with step moves, ``plant.command: step``, the plant's clock),
+        through the sensor model: [LensImage c1, LensImage c2]."""
+        if time_s is None:
+            stepped = self.spec.plant.command == "step"
+            time_s = float(self.plant.time) if stepped else iteration * self.spec.loop.frame_period_s
+        time_s = float(time_s)
         if self.offloaded:
             return self._acquire_offloaded(iteration, time_s)
         t0 = time.perf_counter()
@@ -356,13 +360,20 @@ def _open_analytic(spec: RunSpec, rig: DHRig, lenses, with_range) -> Cell:
     _check_analytic_poses(spec, room, T_world_desired, T_world_start, rig)
     # the room's walls are the workspace: a lens coming within 5 cm of one is a violation, not a crash
     margin = analytic_margin(rig)
-    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + margin, cell_box_max=room.hi - margin)
+    plant = FreeFlyingPlant(T_world_start, cell_box_min=room.lo + margin, cell_box_max=room.hi - margin,
+                            **_command(spec), enforce=spec.safety.enforce)
     sensor = _sensor(spec, rig)
     raw = world.render(T_world_desired, -1, None, with_range)
     return Cell(spec=spec, rig=rig, world=world, plant=plant, sensor=sensor, desired_images=[a.image for a in sensor.desired(raw)],
                 desired_ranges=[a.range_m for a in raw] if with_range else None, T_world_desired=T_world_desired,
                 T_world_start=T_world_start, lenses=lenses, with_range=with_range,
                 describe={"scene": ANALYTIC, "seed": spec.scene.seed})
+
+
+def _command(spec) -> dict:
+    """The plant's command settings of a run (``plant.command``, ``step_period_s``, ``latency_frames``)."""
+    p = spec.plant
+    return {"command": p.command, "step_period_s": p.step_period_s, "latency_frames": p.latency_frames}
 
 
 def analytic_margin(rig: DHRig) -> float:
@@ -475,7 +486,7 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
         raw = world.render(T_world_desired, -1, None, with_range, self_mask)
         if arm:
             plant = ArmPlant(robot, monitor, mode=spec.plant.mode, frame_period_s=spec.loop.frame_period_s,
-                             substeps=spec.plant.substeps)
+                             substeps=spec.plant.substeps, **_command(spec))
             scene.set_time(0.0)
             res = plant.reset(q0)
             if res.violation is not None:
@@ -488,7 +499,8 @@ def _open_pybullet(spec: RunSpec, rig: DHRig, lenses, workers: int, with_range) 
             rig_collision = RigCollision(scene, camera_parts(rig.T_flange_camera), spec.safety.query_distance_m)
             _check_free_poses(spec, scene, T_world_desired, T_world_start, rig_collision)
             plant = FreeFlyingPlant(T_world_start, box[0], box[1], collision=rig_collision,
-                                    collision_margin_m=spec.safety.env_collision_margin_m)
+                                    collision_margin_m=spec.safety.env_collision_margin_m, **_command(spec),
+                                    enforce=spec.safety.enforce)
 
         describe = {
             "scene": scene.describe(),

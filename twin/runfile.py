@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from twin.control import ControlConfig
 from twin.photometric import METHODS, FeatureConfig
 from twin.realism import SensorConfig
@@ -31,6 +33,8 @@ from twin.yamlio import read_yaml
 SCENES = SCENE_NAMES + (ANALYTIC,)
 PLANTS = ("arm", "free")
 ARM_MODES = ("physics", "kinematic")
+#: How the plant takes each image's twist (twin.plants): streamed as a velocity, or a step move.
+PLANT_COMMANDS = ("velocity", "step")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
 #: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
 SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "method_options", "camera", "feature",
@@ -122,6 +126,12 @@ class PlantSpec:
             (the flange pose of 'ready' where the scene has a robot mount, else the centre of its
             first free box with the lenses horizontal).
         substeps: arm: physics (or kinematic) substeps per camera frame.
+        command: 'velocity' (each twist applied for a frame period while the next image is taken)
+            or 'step' (the authors' loop: the rig moves by exp(v * step_period_s) and settles
+            before the next image; twin.plants).
+        step_period_s: the step period dt of 'step' (s; the authors' code: 0.3 s).
+        latency_frames: 'velocity': 1 applies image k's twist at frame k+1 (ignored with 'step',
+            which settles before each image, so that both can be unknowns of one ensemble).
     """
 
     kind: str = "arm"
@@ -129,10 +139,22 @@ class PlantSpec:
     desired_joints_deg: tuple[float, float, float, float, float, float] | None = None
     desired_pose: Displacement | None = None
     substeps: int = 8
+    command: str = "velocity"
+    step_period_s: float = 0.3
+    latency_frames: int = 0
+
+    #: Fields written by :meth:`RunSpec.to_doc` only when they differ from these defaults.
+    OPTIONAL = {"command": "velocity", "step_period_s": 0.3, "latency_frames": 0}
 
     def __post_init__(self):
         choice(self.kind, "kind", PLANTS)
         choice(self.mode, "mode", ARM_MODES)
+        choice(self.command, "command", PLANT_COMMANDS)
+        object.__setattr__(self, "step_period_s", number(self.step_period_s, "step_period_s", lo=0.0, lo_open=True,
+                                                         hi=10.0, unit="s"))
+        object.__setattr__(self, "latency_frames", number(self.latency_frames, "latency_frames", lo=0, hi=1,
+                                                          integer=True))
+
         if self.desired_joints_deg is not None:
             if self.kind != "arm":
                 raise FieldError("desired_joints_deg", "no desired_joints_deg for plant.kind 'free' (it takes desired_pose)",
@@ -228,6 +250,7 @@ class RunSpec:
         rev = {f: k for k, f in LightOverrides.FILE_KEYS.items()}
         render.update({rev[k]: v for k, v in self.scene.light.to_dict().items()})
         plant = {"kind": self.plant.kind, "mode": self.plant.mode, "substeps": self.plant.substeps}
+        plant.update({k: getattr(self.plant, k) for k, d in PlantSpec.OPTIONAL.items() if getattr(self.plant, k) != d})
         if self.plant.desired_joints_deg is not None:
             plant["desired_joints_deg"] = list(self.plant.desired_joints_deg)
         if self.plant.desired_pose is not None:
@@ -237,6 +260,8 @@ class RunSpec:
         if self.camera.calib is not None:
             camera["calib"] = self.camera.calib
         safety = self.safety.to_dict()
+        if safety.get("enforce") is True:            # the default, left out as before the field existed
+            del safety["enforce"]
         scene = {"name": self.scene.name, "seed": self.scene.seed}
         if self.scene.params:
             scene["params"] = copy.deepcopy(self.scene.params)
@@ -404,7 +429,8 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         render = keys(doc.get("render"), "render", (), RENDER_KEYS)
         light_doc = {k: v for k, v in render.items() if k in LightOverrides.FILE_KEYS}
         pl = keys(doc.get("plant", {"kind": "arm"}), "plant", ("kind",),
-                  ("mode", "desired_joints_deg", "desired_pose", "substeps"))
+                  ("mode", "desired_joints_deg", "desired_pose", "substeps", "command", "step_period_s",
+                   "latency_frames"))
         events_doc = sequence(doc.get("events"), "events", max_len=MAX_EVENTS)
         paper = _paper(path, doc.get("paper"))
         seed = number(doc.get("seed", 0), "seed", lo=0, hi=2**63 - 1, integer=True)
@@ -444,6 +470,30 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
     return spec
 
 
+def limits_off_spec(spec: RunSpec) -> RunSpec:
+    """The limits-off counterfactual of a run: the same plant from the same start, every limit
+    checked but none stopping it (``safety.enforce: false``)."""
+    return spec.with_fields({"safety.enforce": False})
+
+
+def free_rig_spec(spec: RunSpec, T_world_desired, T_world_start) -> RunSpec:
+    """The free-rig counterfactual of a run: the camera alone (``plant.kind: free``) between the
+    run's desired and start rig poses (an arm run's come from q* and its IK-exact start), with the
+    run's loop, law, sensor and scene; the run's unknowns are left out (a single run)."""
+    from twin.geometry import invert, pose_to_tu
+
+    T_d, T_s = np.asarray(T_world_desired, float), np.asarray(T_world_start, float)
+    td, rd = pose_to_tu(T_d)
+    t, r = pose_to_tu(invert(T_d) @ T_s)
+    doc = spec.to_doc()
+    doc.pop("uncertain", None)
+    plant = {k: v for k, v in doc["plant"].items() if k not in ("kind", "desired_joints_deg", "desired_pose")}
+    plant.update(kind="free", desired_pose={"t_m": td.tolist(), "thetau_deg": rd.tolist()})
+    doc["plant"] = plant
+    doc["displacement"] = {"t_m": t.tolist(), "thetau_deg": r.tolist()}
+    return parse_run(doc, spec.source)
+
+
 def load_run(path) -> RunSpec:
     """Read and validate a run file."""
     path = Path(path)
@@ -459,4 +509,5 @@ def runs_dir() -> Path:
 
 
 __all__ = ["RunSpec", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec", "CameraSpec",
-           "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES"]
+           "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES", "limits_off_spec",
+           "free_rig_spec"]

@@ -406,3 +406,103 @@ def test_ctrl_c_while_writing_the_report_says_so(tmp_path, monkeypatch, command)
     assert res.exit_code == 130, res.output
     assert "before any run started" not in res.output
     assert "while writing the report" in res.output and f"twin ensemble-report {out}" in res.output
+
+
+# ------------------------------------------------------------------------------ one camera per sample
+CELL_DOC = {"title": "test cell", "uncertain": {"sensor.vignetting_strength": {"uniform": [0.0, 0.6]},
+                                                "feature.blur_sigma_px": {"choice": [0.5, 1.0, 2.0]}}}
+
+
+def cell_files(d: Path) -> list[Path]:
+    """Two experiments of one cell: the cell file shares the camera, each run file keeps its own start."""
+    (d / "cell.yaml").write_text(yaml.safe_dump(CELL_DOC, sort_keys=False))
+    out = []
+    for name in ("ea", "eb"):
+        doc = copy.deepcopy(DOC)
+        doc["experiment"] = name
+        doc["methods"] = ["dhpvs"]
+        doc["paper"] = {"dhpvs": {"outcome": "converged"}}
+        doc["cell"] = "cell.yaml"
+        doc["uncertain"] = {"displacement.t_m.0": {"uniform": [0.0, 1.2]}, "seed": "seed"}
+        out.append(write(d, doc, f"{name}.yaml"))
+    return out
+
+
+def test_cell_unknowns_are_drawn_once_per_sample_for_every_experiment(tmp_path):
+    specs = [load_run(p) for p in cell_files(tmp_path)]
+    assert specs[0].cell.uncertain.paths == ("sensor.vignetting_strength", "feature.blur_sigma_px")
+    runs = expand_replay(specs, 4, seed=7)
+    assert [r.run_id for r in runs] == [f"{e}-k{k:03d}-dhpvs" for k in range(1, 5) for e in ("ea", "eb")]
+    by = {(r.experiment, r.sample): r for r in runs}
+    vign = [by["ea", k].unknowns["sensor.vignetting_strength"] for k in range(1, 5)]
+    assert len(set(vign)) == 4   # a new camera per sample ...
+    for k in range(1, 5):        # ... the same camera for every experiment of a sample
+        a, b = by["ea", k], by["eb", k]
+        for p in CELL_DOC["uncertain"]:
+            assert a.unknowns[p] == b.unknowns[p]
+        assert a.spec.sensor.vignetting_strength == a.unknowns["sensor.vignetting_strength"]
+        assert a.unknowns["displacement.t_m.0"] != b.unknowns["displacement.t_m.0"]   # own unknowns: per experiment
+        assert a.spec.cell is None and not a.spec.uncertain
+    # prefix-stable: K = 2 is the start of K = 4, and samples 3..4 alone (a later round's numbering) are the rest
+    assert [(r.run_id, r.unknowns) for r in expand_replay(specs, 2, seed=7)] == [(r.run_id, r.unknowns) for r in runs[:4]]
+    assert [(r.run_id, r.unknowns) for r in expand_replay(specs, 2, seed=7, first=3)] == \
+        [(r.run_id, r.unknowns) for r in runs[4:]]
+    # the camera's design is the cell file's, seeded by the ensemble seed and the cell file's name
+    from twin.apps.ensemble import cell_seed
+
+    design = specs[0].cell.uncertain.design(4, cell_seed(7, specs[0].cell))
+    assert vign == [s.values["sensor.vignetting_strength"] for s in design]
+    assert [r.unknowns for r in expand_replay(specs, 4, seed=8)] != [r.unknowns for r in runs]
+
+
+def test_shared_unknowns_in_the_store_the_report_and_runs_csv(tmp_path):
+    specs = [load_run(p) for p in cell_files(tmp_path)]
+    replay_ensemble(specs, 2, tmp_path / "out", seed=3, workers=1, progress=False)
+    meta, cells, done, _ = load_cells(tmp_path / "out")
+    ens = meta["ensemble"]
+    assert [e["shared"] for e in ens["experiments"]] == [list(CELL_DOC["uncertain"])] * 2
+    assert ens["cells"][0]["unknowns"] == CELL_DOC["uncertain"] and len(ens["cells"]) == 1
+    assert list(cells[0].unknowns.paths) == list(CELL_DOC["uncertain"]) + ["displacement.t_m.0", "seed"]
+    vals = {(r["experiment"], r["sample"]): json.loads(r["unknowns_json"]) for r in done}
+    assert set(vals["ea", 1]) == set(cells[0].unknowns.paths)
+    assert vals["ea", 1]["sensor.vignetting_strength"] == vals["eb", 1]["sensor.vignetting_strength"]
+    build_report(tmp_path / "out", png=False)
+    md = (tmp_path / "out" / "ensemble.md").read_text()
+    assert "**shared by every experiment of" in md and "shares 2 unknowns of" in md
+    import csv
+
+    lines = list(csv.DictReader((tmp_path / "out" / "runs.csv").open()))
+    assert len(lines) == 4
+    for ln in lines:
+        sh = json.loads(ln["shared_json"])
+        assert set(sh) == set(CELL_DOC["uncertain"]) and sh.items() <= json.loads(ln["unknowns_json"]).items()
+
+
+@pytest.mark.parametrize("change, file, field, says", [
+    (lambda run, cell: run.update(cell="nowhere.yaml"), "run", "cell", "is not a file"),
+    (lambda run, cell: run.update(cell=3), "run", "cell", "expected a non-empty string"),
+    (lambda run, cell: cell.update(lens="x"), "cell", "lens", ""),
+    (lambda run, cell: cell.pop("uncertain"), "cell", "uncertain", "missing"),
+    (lambda run, cell: cell.update(uncertain={}), "cell", "uncertain", "at least one shared unknown"),
+    (lambda run, cell: cell["uncertain"].update({"sensor.vignetting_strength": {"uniform": [0.0, 1.5]}}), "cell",
+     "uncertain.sensor.vignetting_strength", "which the run refuses"),
+    (lambda run, cell: run["uncertain"].update({"feature.blur_sigma_px": {"choice": [1.0]}}), "run",
+     "uncertain.feature.blur_sigma_px", "does not declare (it declares feature.blur_sigma_px"),
+    (lambda run, cell: run["uncertain"].update({"sensor": {"choice": [{}]}}), "run",
+     "uncertain.sensor", "does not declare (it declares sensor.vignetting_strength"),
+])
+def test_bad_cell_files_and_references_name_the_file_and_field(tmp_path, change, file, field, says):
+    from twin.runfile import RunFileError
+
+    run = copy.deepcopy(DOC)
+    run["cell"] = "cell.yaml"
+    run["uncertain"] = {"seed": "seed"}
+    cell = copy.deepcopy(CELL_DOC)
+    change(run, cell)
+    (tmp_path / "cell.yaml").write_text(yaml.safe_dump(cell, sort_keys=False))
+    p = write(tmp_path, run, "run.yaml")
+    with pytest.raises(RunFileError) as ei:
+        load_run(p)
+    msg = str(ei.value)
+    where = p if file == "run" else tmp_path / "cell.yaml"
+    assert msg.startswith(f"{where}: field '{field}'") and says in msg and "\n" not in msg, msg

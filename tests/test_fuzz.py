@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from tests.fuzz.mutate import structural, textual
 from tests.fuzz.run_fuzz import CLI_BASE, CLI_POISON, ROOT, classify
 
-RUNS = sorted((ROOT / "runs" / "real").glob("*.yaml"))
+RUNS = sorted((ROOT / "runs" / "real").glob("exp*.yaml"))
+CELL = ROOT / "runs" / "real" / "cell.yaml"
 CAMPAIGNS = sorted((ROOT / "runs" / "sim").glob("*.yaml"))
 CALIB = ROOT / "calib" / "insta360_one_x2.yaml"
 SCENES = sorted((ROOT / "twin" / "data" / "scenes").glob("*.yaml"))
@@ -52,6 +53,15 @@ def test_run_files(work, seed, src):
     check(load_run, work / src.name, *mutant(src, seed))
 
 
+@fast(80)
+@given(st.integers(0, 10**9))
+def test_cell_files(cell_work, seed):
+    """A mutated cell file, read through the run file that names it."""
+    from twin.runfile import load_run
+
+    check(lambda p: load_run(p.parent / RUNS[0].name), cell_work / CELL.name, *mutant(CELL, seed))
+
+
 @fast(160)
 @given(st.integers(0, 10**9), st.sampled_from(CAMPAIGNS))
 def test_campaign_files(work, seed, src):
@@ -71,7 +81,17 @@ def test_calibration_files(work, seed):
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     """One directory for a test's mutants (each example overwrites its file)."""
-    return tmp_path_factory.mktemp("mutants")
+    d = tmp_path_factory.mktemp("mutants")
+    shutil.copy(CELL, d / CELL.name)   # the cell file the run files name
+    return d
+
+
+@pytest.fixture(scope="module")
+def cell_work(tmp_path_factory):
+    """A run file beside the mutated cell file it names."""
+    d = tmp_path_factory.mktemp("cell-mutants")
+    shutil.copy(RUNS[0], d / RUNS[0].name)
+    return d
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from twin.runfile import runs_dir
 from twin.world.gl_renderer import gl_available
 
 RENDERERS = ["tiny"] + (["gl"] if gl_available() else [])
-RUN_FILES = sorted((runs_dir() / "real").glob("*.yaml"))
+RUN_FILES = sorted((runs_dir() / "real").glob("exp*.yaml"))
 CAMPAIGNS = sorted((runs_dir() / "sim").glob("*.yaml"))
 
 
@@ -37,3 +37,18 @@ def test_campaign_file_runs(tmp_path, path, renderer):
     assert report.n_done_now == 2 and report.n_errors == 0, report
     rows = api.read_results(tmp_path / "c", frame=False)
     assert len(rows) == 2 and all(r["outcome"] != "error" for r in rows), rows
+
+
+def test_the_real_cell_file_holds_the_camera_once():
+    """Every real run file names runs/real/cell.yaml; the camera, sensor and the arm's look are declared
+    there once and nowhere else; each file keeps its own q*, texture and seed."""
+    from twin.runfile import load_run
+
+    shared = {"sensor.vignetting_strength", "sensor.defocus_sigma_px", "sensor.ae_target_dn",
+              "sensor.ae_time_constant_s", "sensor.lens_gain.1", "feature.self_mask"}
+    for p in RUN_FILES:
+        spec = load_run(p)
+        assert spec.cell is not None and spec.cell.ref == "cell.yaml", p
+        assert set(spec.cell.uncertain.paths) == shared, p
+        assert not shared & set(spec.uncertain.paths), p
+        assert {"seed", "plant.desired_joints_deg", "scene.seed"} <= set(spec.uncertain.paths), p

@@ -146,8 +146,9 @@ def test_run_file_priors_are_checked_against_the_run_file(tmp_path, uncertain, f
 
 def test_uncertain_section_round_trips_and_samples_are_runs():
     spec = load_run(REAL / "exp6.yaml")
-    assert spec.uncertain, "the shipped run files declare their unknowns"
+    assert spec.uncertain and spec.cell, "the shipped run files declare their unknowns, and name the cell file"
     assert parse_run(spec.to_doc(), spec.source) == spec
+    assert spec.with_fields({"camera.width": 32}).cell == spec.cell
     base = spec.replace(uncertain=Unknowns())
     for s in spec.uncertain.design(4, seed=1):
         run = base.with_fields(s.values)

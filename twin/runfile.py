@@ -34,7 +34,7 @@ ARM_MODES = ("physics", "kinematic")
 OUTCOMES_PAPER = ("converged", "local_minimum", "violation", "diverged")
 #: Run-file sections and their order (the canonical document of :meth:`RunSpec.to_doc`).
 SECTIONS = ("experiment", "title", "scene", "plant", "displacement", "methods", "method_options", "camera", "feature",
-            "control", "loop", "render", "safety", "sensor", "events", "seed", "paper", "uncertain")
+            "control", "loop", "render", "safety", "sensor", "events", "seed", "paper", "cell", "uncertain")
 #: Keys of the render section: the renderer settings, then the scene light overrides.
 RENDER_KEYS = tuple(f.name for f in dataclasses.fields(RenderSettings) if f.name != "light") + tuple(
     LightOverrides.FILE_KEYS)
@@ -176,6 +176,22 @@ class SceneEvent:
 
 
 @dataclass(frozen=True)
+class CellSpec:
+    """A cell file (``runs/real/cell.yaml``): what every experiment in one real cell shares and the
+    twin does not know (the camera, the sensor, the arm's look...), declared once. An ensemble over
+    several run files naming the same cell file draws these once per sample, for every experiment.
+
+    ref: the path as the run file writes it (relative to the run file); source: the file read;
+    title: free text; uncertain: the shared unknowns.
+    """
+
+    ref: str
+    source: str
+    uncertain: Unknowns
+    title: str = ""
+
+
+@dataclass(frozen=True)
 class RunSpec:
     """A validated run file: every section as its configuration object.
 
@@ -195,6 +211,8 @@ class RunSpec:
         paper: what the paper reports per method ({outcome, final_error, note}).
         uncertain: the fields the twin does not know and their priors (:mod:`twin.uncertainty`;
             an ordinary run ignores them, ``--ensemble`` samples them).
+        cell: the cell file the run file names (``cell:``, relative to the run file): the unknowns
+            every experiment in that cell shares (:class:`CellSpec`), or None.
         source: the file it was read from.
     """
 
@@ -216,6 +234,7 @@ class RunSpec:
     paper: dict = field(default_factory=dict)
     method_options: dict = field(default_factory=dict)
     uncertain: Unknowns = Unknowns()
+    cell: "CellSpec | None" = None
     source: str = ""
 
     @property
@@ -249,8 +268,9 @@ class RunSpec:
             "safety": {k: v for k, v in safety.items() if v is not None}, "sensor": sensor,
             "events": [{"iteration": e.iteration, "lights": e.lights} for e in self.events],
             "seed": self.seed, "paper": copy.deepcopy(self.paper), "uncertain": self.uncertain.to_doc(),
+            "cell": None if self.cell is None else self.cell.ref,
         }
-        return {k: doc[k] for k in SECTIONS if k != "uncertain" or self.uncertain}
+        return {k: doc[k] for k in SECTIONS if (k != "uncertain" or self.uncertain) and (k != "cell" or self.cell)}
 
     def with_fields(self, changes: dict, source: str | None = None) -> "RunSpec":
         """A copy with run-file fields changed, given by their dotted paths (``camera.width``,
@@ -437,11 +457,45 @@ def parse_run(doc: Any, path="<run>") -> RunSpec:
         loop=section("loop", LoopConfig), render=render_settings, safety=section("safety", SafetyConfig),
         sensor=dataclasses.replace(sensor, seed=seed), events=events, seed=seed, paper=paper,
         method_options=parse_method_options(path, doc, methods), source=str(path))
+    base = spec
     if doc.get("uncertain") is not None:
         unknowns = parse_unknowns(doc["uncertain"], source=path, error=err,
-                                  check=lambda changes: spec.with_fields(changes, str(path)))
+                                  check=lambda changes: base.with_fields(changes, str(path)))
         spec = spec.replace(uncertain=unknowns)
+    if doc.get("cell") is not None:
+        spec = spec.replace(cell=parse_cell(doc["cell"], path, base, spec.uncertain))
     return spec
+
+
+def parse_cell(ref, path, spec: RunSpec, own: Unknowns) -> CellSpec:
+    """The cell file a run file names (``cell: FILE``, relative to the run file): a mapping with
+    ``uncertain:`` (the shared unknowns, checked against this run) and an optional ``title``. A
+    field the run file's own ``uncertain:`` also declares is refused (it is declared once)."""
+    err = RunFileError
+    try:
+        ref = text(ref, "cell", max_len=300, allow_empty=False)
+    except FieldError as exc:
+        raise located(err, path, exc.field, exc.detail) from None
+    cell_path = Path(path).parent / ref
+    if not cell_path.is_file():
+        raise located(err, path, "cell", f"a cell file (relative to the run file); {cell_path} is not a file")
+    cdoc = read_yaml(cell_path, "cell file", err)
+    try:
+        keys(cdoc, "", ("uncertain",), ("title",))
+        title = text(cdoc.get("title", ""), "title", max_len=300)
+    except FieldError as exc:
+        raise located(err, cell_path, exc.field, exc.detail) from None
+    shared = parse_unknowns(cdoc["uncertain"], source=cell_path, error=err,
+                            check=lambda changes: spec.with_fields(changes, str(path)))
+    if not shared:
+        raise located(err, cell_path, "uncertain", "at least one shared unknown")
+    for u in own.items:
+        for c in shared.items:
+            if u.path == c.path or u.path.startswith(c.path + ".") or c.path.startswith(u.path + "."):
+                raise located(err, path, f"uncertain.{u.path}",
+                              f"a field the cell file {cell_path} does not declare (it declares {c.path}: shared "
+                              f"unknowns are declared once, in the cell file)")
+    return CellSpec(str(ref), str(cell_path), shared, title)
 
 
 def load_run(path) -> RunSpec:
@@ -458,5 +512,5 @@ def runs_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parent.parent / "runs"
 
 
-__all__ = ["RunSpec", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec", "CameraSpec",
+__all__ = ["RunSpec", "CellSpec", "parse_cell", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec", "CameraSpec",
            "SceneEvent", "parse_run", "load_run", "parse_methods", "runs_dir", "SCENES"]

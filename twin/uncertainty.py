@@ -47,7 +47,7 @@ SEED_MAX = 2**31 - 1
 MAX_UNKNOWNS = 64
 MAX_CHOICES = 100
 #: Run-file sections no prior may cover (what a run is, not what it does not know).
-FIXED_SECTIONS = ("experiment", "title", "methods", "method_options", "paper", "uncertain")
+FIXED_SECTIONS = ("experiment", "title", "methods", "method_options", "paper", "cell", "uncertain")
 _PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|[0-9]+))*$")
 #: z of a two-sided 95 % interval.
 Z95 = 1.959963984540054

@@ -26,28 +26,10 @@ paper:    # what the paper reports for this experiment, for comparison
       r_deg: [0.0, 0.0, 0.0]
   hpvs-c1: {outcome: converged, note: 'converges accurately, more curvy trajectory'}
   hpvs-c2: {outcome: converged, note: 'converges accurately, more curvy trajectory'}
+cell: cell.yaml   # the real cell's shared unknowns (camera, sensor, the arm's look): one draw per sample for every experiment
 uncertain:   # what the paper does not give; `twin replay 1 --ensemble K` samples it (docs/ensembles.md)
-  # Vignetting of the camera's output, V = 1 - s (theta / 95.5 deg)^2: from perfect lens-shading
-  # correction (0) to the raw fall-off of a consumer dual fisheye -- Insta360 ONE raw DNG: relative
-  # illumination 0.58-0.71 at 80 deg off axis (Larouche et al., arXiv 2305.07103), s = 0.41-0.60 in this
-  # law. Whether the ONE X2's live stream corrects it in camera is not documented: anything in between.
-  sensor.vignetting_strength: {uniform: [0.0, 0.6]}
-  # Defocus PSF at 160 px per lens (lens MTF, demosaicing, stream compression): the realistic preset's
-  # 0.5 px is an estimate; from a sharp (0.25 px) to a soft (1 px) stream.
-  sensor.defocus_sigma_px: {uniform: [0.25, 1.0]}
-  # Auto-exposure target: 18 % grey is 118 DN in sRGB; cameras bias their metering by ~ +-1/3 EV (100-140 DN).
-  sensor.ae_target_dn: {uniform: [100.0, 140.0]}
-  # Auto-exposure lag: consumer video AE settles in ~0.5-2 s, tau 0.2-0.8 s (preset 0.4 s).
-  sensor.ae_time_constant_s: {uniform: [0.2, 0.8]}
-  # Response of lens c2 relative to c1 (two sensors, two lenses): the preset's 4 % difference is a guess;
-  # 0.92-1.04 spans 8 % darker to 4 % brighter.
-  sensor.lens_gain.1: {uniform: [0.92, 1.04]}
   # Sensor-noise realisation: a nuisance, one seed per sample.
   seed: seed
-  # The arm in its own images: the twin draws the arm untextured, Lambertian white and grey (robots/a0509); the
-  # real one's look (paint sheen, highlights, cables) is not measured. Left out of s and L (feature.self_mask, the default) its
-  # pixels cannot pull the law; counted, as the paper's code counts every pixel, they do as the twin draws them.
-  feature.self_mask: {choice: [true, false]}
   # Surface detail of the scene: texture_scale (metres per texture cycle, x tile_m) and texture_detail
   # (0 today's low-frequency spectra, 1 texture version 1's natural-image spectra) span both texture versions
   # the scenes have had (today: 4 and 0; version 1: 1 and 1; docs/results.md, "Scene content"). Detail takes

@@ -79,7 +79,8 @@ def mutants(text: str, n: int, rng: random.Random):
 
 
 def input_files() -> list[tuple[str, Path]]:
-    files = [("run file", p) for p in sorted((ROOT / "runs" / "real").glob("*.yaml"))]
+    files = [("run file", p) for p in sorted((ROOT / "runs" / "real").glob("exp*.yaml"))]
+    files += [("cell file", ROOT / "runs" / "real" / "cell.yaml")]
     files += [("campaign file", p) for p in sorted((ROOT / "runs" / "sim").glob("*.yaml"))]
     files += [("calibration file", ROOT / "calib" / "insta360_one_x2.yaml")]
     files += [("scene file", p) for p in sorted((ROOT / "twin" / "data" / "scenes").glob("*.yaml"))]
@@ -94,6 +95,8 @@ def loader(kind: str, scene_dir: Path):
 
     if kind == "run file":
         return load_run
+    if kind == "cell file":   # read through the run file that names it
+        return lambda p: load_run(Path(p).parent / "exp1.yaml")
     if kind == "campaign file":
         return load_campaign
     if kind == "calibration file":
@@ -126,6 +129,9 @@ def fuzz_files(per_file: int, seed: int, log) -> dict:
                 path = (work / f"m{k}") / src.name
                 path.parent.mkdir(exist_ok=True)
                 path.write_bytes(data)
+                if kind in ("run file", "cell file"):   # the cell file beside the run file that names it
+                    other = "exp1.yaml" if kind == "cell file" else "cell.yaml"
+                    shutil.copy(ROOT / "runs" / "real" / other, path.parent / other)
                 where = str(scene_dir / src.name) if kind == "scene file" else str(path)
                 cls, msg = classify(lambda: fn(path), sure, where)
                 counts[cls] += 1

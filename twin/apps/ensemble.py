@@ -10,9 +10,14 @@ whole campaign. Each run is an ordinary run
 row of ``DIR/results.sqlite`` (:mod:`twin.campaign_store`, the campaign's engine
 :func:`twin.apps.campaign.run_runs`: process pool or Ray, SIGINT / SIGTERM, ``--resume``).
 
-Samples: experiment e's design is ``Unknowns.design(K, seed')`` with ``seed' =
-SeedSequence([S, crc32(e)])``'s first word (S the ensemble seed, ``--seed``), so the experiments'
-samples are independent; a campaign's design uses S itself. Run order, sample-major so that a
+Samples: experiment e's own unknowns (its run file's ``uncertain:``) follow ``Unknowns.design(K,
+seed')`` with ``seed' = SeedSequence([S, crc32(e)])``'s first word (S the ensemble seed,
+``--seed``), so the experiments' own samples are independent. The unknowns of the cell file a run
+file names (``cell:``, :class:`twin.runfile.CellSpec`) are shared: their design, seeded by
+``SeedSequence([S, crc32('cell:' + file name)])``, is drawn once, and sample k of every experiment
+naming that cell file gets its k-th point (one camera per sample, for every experiment and method).
+Both designs are prefix-stable. A run's ``unknowns`` hold both (the cell's first); the meta's
+experiments list which are shared. A campaign's design uses S itself. Run order, sample-major so that a
 partial ensemble covers every cell evenly::
 
     replay:   for k = 1..K: for each run file: for each method: run '<experiment>-k<k:03d>-<method>'
@@ -34,7 +39,7 @@ import numpy as np
 from twin.apps.campaign import (ENSEMBLE_VERSION, CampaignRun, EnsembleError, check_k, check_options, finish_ensemble,
                                 interrupted_message, run_runs)
 from twin.campaign_store import replay_run_id
-from twin.runfile import RunSpec, load_run, spec_input_digests
+from twin.runfile import CellSpec, RunSpec, load_run, spec_input_digests
 from twin.uncertainty import DESIGN_VERSION, Unknowns
 
 
@@ -43,27 +48,68 @@ def experiment_seed(seed: int, experiment: str) -> int:
     return int(np.random.SeedSequence([int(seed), zlib.crc32(experiment.encode())]).generate_state(1)[0])
 
 
+def cell_seed(seed: int, cell: CellSpec) -> int:
+    """The design seed of a cell file's shared unknowns in a replay ensemble of seed ``seed``."""
+    return experiment_seed(seed, "cell:" + Path(cell.source).name)
+
+
+def cell_key(cell: CellSpec) -> str:
+    return str(Path(cell.source).resolve())
+
+
+def shared_designs(specs: list[RunSpec], k: int, seed: int) -> dict:
+    """{cell key: the first ``k`` samples of its shared unknowns} over the cell files ``specs`` name."""
+    out: dict = {}
+    for spec in specs:
+        if spec.cell is not None and cell_key(spec.cell) not in out:
+            out[cell_key(spec.cell)] = spec.cell.uncertain.design(k, cell_seed(seed, spec.cell))
+    return out
+
+
 def expand_replay(specs: list[RunSpec], k: int, seed: int = 0, method: str = "all",
-                  record: bool = False) -> list[CampaignRun]:
-    """The runs of a replay ensemble, in the module docstring's order."""
+                  record: bool = False, shared: dict | None = None, first: int = 1) -> list[CampaignRun]:
+    """The runs of a replay ensemble, in the module docstring's order.
+
+    ``shared`` {cell key: [values of sample 1..k]} replaces the cell files' designs (a calibration
+    round's resampled cameras); ``first``: the number of the first sample (samples ``first`` ..
+    ``first + k - 1``, the per-experiment designs' points of those numbers).
+    """
     check_k(k)
     designs = []
+    cells = shared_designs(specs, k + first - 1, seed) if shared is None else shared
     for spec in specs:
-        if not spec.uncertain:
+        if not spec.uncertain and spec.cell is None:
             raise EnsembleError(f"{spec.source}: field 'uncertain': expected the unknowns to sample (the run file "
-                                f"declares none; docs/ensembles.md)")
+                                f"declares none and names no cell file; docs/ensembles.md)")
         methods = spec.methods if method == "all" else (method,)
-        base = spec.replace(uncertain=Unknowns())
-        designs.append((spec, base, methods, spec.uncertain.design(k, experiment_seed(seed, spec.experiment))))
+        base = spec.replace(uncertain=Unknowns(), cell=None)
+        own = spec.uncertain.design(k + first - 1, experiment_seed(seed, spec.experiment)) if spec.uncertain else None
+        designs.append((spec, base, methods, own))
     runs: list[CampaignRun] = []
-    for i in range(k):
-        for spec, base, methods, samples in designs:
-            values = samples[i].values
+    for j in range(k):
+        i = j + first - 1
+        for spec, base, methods, own in designs:
+            values = {}
+            if spec.cell is not None:
+                c = cells[cell_key(spec.cell)]
+                values.update(c[j] if shared is not None else c[i].values)
+            if own is not None:
+                values.update(own[i].values)
             run_spec = base.with_fields(values, spec.source)
             for m in methods:
                 runs.append(CampaignRun(len(runs), replay_run_id(spec.experiment, i + 1, m), 1, "real", m, run_spec,
                                         sample=i + 1, experiment=spec.experiment, unknowns=values, record=record))
     return runs
+
+
+def shared_paths(spec: RunSpec) -> list[str]:
+    """The unknowns of ``spec`` that its cell file shares with the cell's other experiments."""
+    return [] if spec.cell is None else list(spec.cell.uncertain.paths)
+
+
+def all_unknowns(spec: RunSpec) -> Unknowns:
+    """The cell file's unknowns, then the run file's own."""
+    return Unknowns((spec.cell.uncertain.items if spec.cell is not None else ()) + spec.uncertain.items)
 
 
 def replay_hash(specs: list[RunSpec], seed: int, method: str) -> str:
@@ -76,6 +122,8 @@ def replay_hash(specs: list[RunSpec], seed: int, method: str) -> str:
         d.pop("title")
         d.pop("paper")
         d["inputs"] = spec_input_digests(s)
+        if s.cell is not None:
+            d["cell"] = {"file": Path(s.cell.source).name, "uncertain": s.cell.uncertain.to_doc()}
         docs.append(d)
     blob = {"kind": "replay-ensemble", "version": ENSEMBLE_VERSION, "design": DESIGN_VERSION, "seed": int(seed),
             "method": method, "runs": docs}
@@ -91,9 +139,13 @@ def replay_ensemble(specs: list[RunSpec], k: int, out, *, seed: int = 0, method:
     runs = expand_replay(specs, k, seed, method, record)
     experiments = [{"experiment": s.experiment, "run_file": s.source, "title": s.title,
                     "methods": list(s.methods if method == "all" else (method,)), "paper": s.paper,
-                    "unknowns": s.uncertain.to_doc(), "design_seed": experiment_seed(seed, s.experiment)}
+                    "unknowns": all_unknowns(s).to_doc(), "shared": shared_paths(s),
+                    "cell": None if s.cell is None else s.cell.source, "design_seed": experiment_seed(seed, s.experiment)}
                    for s in specs]
-    ens = {"k": k, "seed": int(seed), "design": DESIGN_VERSION, "version": ENSEMBLE_VERSION, "experiments": experiments}
+    cells = {cell_key(s.cell): {"file": s.cell.source, "title": s.cell.title, "unknowns": s.cell.uncertain.to_doc(),
+                                "design_seed": cell_seed(seed, s.cell)} for s in specs if s.cell is not None}
+    ens = {"k": k, "seed": int(seed), "design": DESIGN_VERSION, "version": ENSEMBLE_VERSION, "experiments": experiments,
+           "cells": list(cells.values())}
     meta = {"kind": "replay-ensemble", "name": "replay-ensemble", "config_json": ens, "ensemble": ens,
             "config_path": ", ".join(s.source for s in specs), "n_runs": len(runs),
             "run_order": [r.run_id for r in runs], "twin_version": __version__}

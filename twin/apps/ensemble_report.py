@@ -424,15 +424,25 @@ def _csv_sensitivity(cells: list[Cell], sens: dict) -> str:
     return buf.getvalue()
 
 
-def _csv_runs(rows) -> str:
+def shared_of(meta: dict) -> dict:
+    """{experiment: [the unknowns its cell file shares]} of a replay ensemble's meta."""
+    return {e["experiment"]: list(e.get("shared") or []) for e in (meta.get("ensemble") or {}).get("experiments", [])}
+
+
+def _csv_runs(rows, shared: dict | None = None) -> str:
+    """One line per run; ``unknowns_json`` all its unknowns, ``shared_json`` those shared by the cell."""
+    shared = shared or {}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["run_id", "experiment", "pose", "difficulty", "method", "sample", "class", "outcome", "violation_kind",
-                "cs", "iterations", "final_t_mm", "final_r_deg", "tl_m", "unknowns_json"])
+                "cs", "iterations", "final_t_mm", "final_r_deg", "tl_m", "unknowns_json", "shared_json"])
     for r in rows:
+        paths = shared.get(r.get("experiment"), [])
+        vals = json.loads(r["unknowns_json"]) if r.get("unknowns_json") and paths else {}
         w.writerow([r["run_id"], r.get("experiment") or "", r["pose"], r["difficulty"], r["method"], r.get("sample"),
                     outcome_class(r), r["outcome"], r.get("violation_kind") or "", r["cs"], r["iterations"],
-                    f"{r['final_t_mm']:.6g}", f"{r['final_r_deg']:.6g}", f"{r['tl_m']:.6g}", r.get("unknowns_json") or ""])
+                    f"{r['final_t_mm']:.6g}", f"{r['final_r_deg']:.6g}", f"{r['tl_m']:.6g}", r.get("unknowns_json") or "",
+                    json.dumps({p: vals[p] for p in paths if p in vals}, sort_keys=True) if paths else ""])
     return buf.getvalue()
 
 
@@ -545,10 +555,16 @@ def build_report(out_dir, png: bool = True) -> str:
                            "## P(converged) per bin of every unknown", "", sensitivity_tables(cells, sens), "",
                            "## The unknowns", ""]
     if replay:
+        for c in ens.get("cells", []):
+            unk = _unknowns(c.get("unknowns"))
+            md.append(f"* **shared by every experiment of {c['file']}** (one draw per sample k, design seed "
+                      f"{c.get('design_seed')}): " + "; ".join(f"`{u.path}` {u.prior.describe()}" for u in unk.items))
         for e in ens.get("experiments", []):
             unk = _unknowns(e.get("unknowns"))
-            md.append(f"* **{e['experiment']}** ({e.get('run_file')}, design seed {e.get('design_seed')}): " +
-                      "; ".join(f"`{u.path}` {u.prior.describe()}" for u in unk.items))
+            own = [u for u in unk.items if u.path not in (e.get("shared") or [])]
+            md.append(f"* **{e['experiment']}** ({e.get('run_file')}, design seed {e.get('design_seed')}" +
+                      (f"; shares {len(e['shared'])} unknowns of {e.get('cell')}" if e.get("shared") else "") + "): " +
+                      "; ".join(f"`{u.path}` {u.prior.describe()}" for u in own))
     else:
         unk = _unknowns(ens.get("unknowns"))
         md.append("* " + "; ".join(f"`{u.path}` {u.prior.describe()}" for u in unk.items))
@@ -556,7 +572,7 @@ def build_report(out_dir, png: bool = True) -> str:
     write_text(out_dir / "ensemble.md", "\n".join(md) + "\n")
     write_text(out_dir / "cells.csv", _csv_cells(cells, replay))
     write_text(out_dir / "sensitivity.csv", _csv_sensitivity(cells, sens))
-    write_text(out_dir / "runs.csv", _csv_runs(rows))
+    write_text(out_dir / "runs.csv", _csv_runs(rows, shared_of(meta)))
     if png:
         outcomes_figure(out_dir / "outcomes.png", cells, replay)
         if replay:

@@ -24,7 +24,7 @@ import yaml
 from click.testing import CliRunner
 
 from tests.test_campaign import _children, n_rows
-from twin.apps.ensemble import expand_replay, experiment_seed, replay_ensemble
+from twin.apps.ensemble import expand_replay, replay_design, replay_ensemble
 from twin.apps.ensemble_report import build_report, load_cells, outcome_class
 from twin.campaign_store import METRIC_COLUMNS, CampaignStore, CampaignStoreError
 from twin.cli import cli
@@ -82,14 +82,14 @@ def test_runs_are_the_design_samples(reference):
     f, out, rep = reference
     assert (rep.n_done_now, rep.n_errors, rep.n_remaining, rep.stopped_by) == (N_RUNS, 0, 0, None)
     spec = load_run(f)
-    samples = spec.uncertain.design(K, experiment_seed(5, "ens"))
+    samples = [row[0] for row in replay_design([spec], K, 5)]
     got = rows(out)
     # sample-major order, both methods of a sample on the same unknowns
     assert list(got) == [f"ens-k{k:03d}-{m}" for k in range(1, K + 1) for m in ("dhpvs", "hpvs-c1")]
     with CampaignStore.open_read(out) as st:
         done = st.rows()
     for r in done:
-        s = samples[r["sample"] - 1].values
+        s = samples[r["sample"] - 1]
         assert json.loads(r["unknowns_json"]) == s
         summary = CampaignStore.summary(r)
         cfg = summary.configuration
@@ -447,11 +447,16 @@ def test_cell_unknowns_are_drawn_once_per_sample_for_every_experiment(tmp_path):
     assert [(r.run_id, r.unknowns) for r in expand_replay(specs, 2, seed=7)] == [(r.run_id, r.unknowns) for r in runs[:4]]
     assert [(r.run_id, r.unknowns) for r in expand_replay(specs, 2, seed=7, first=3)] == \
         [(r.run_id, r.unknowns) for r in runs[4:]]
-    # the camera's design is the cell file's, seeded by the ensemble seed and the cell file's name
-    from twin.apps.ensemble import cell_seed
-
-    design = specs[0].cell.uncertain.design(4, cell_seed(7, specs[0].cell))
-    assert vign == [s.values["sensor.vignetting_strength"] for s in design]
+    # one design, every unknown on its own dimension: with K = 64 the camera's and each experiment's
+    # own unknown fill all 8 x 8 pairs of their 1/8 strata (separate designs would fill 8)
+    design = replay_design(specs, 64, 7)
+    assert vign == [row[0]["sensor.vignetting_strength"] for row in design[:4]]
+    for n in (0, 1):
+        pairs = {(int(8 * row[n]["sensor.vignetting_strength"] / 0.6), int(8 * row[n]["displacement.t_m.0"] / 1.2))
+                 for row in design}
+        assert len(pairs) == 64
+    pairs = {(int(8 * row[0]["displacement.t_m.0"] / 1.2), int(8 * row[1]["displacement.t_m.0"] / 1.2)) for row in design}
+    assert len(pairs) == 64
     assert [r.unknowns for r in expand_replay(specs, 4, seed=8)] != [r.unknowns for r in runs]
 
 

@@ -8,7 +8,8 @@ The package is built in floors; a module imports only from its own floor or the 
     world  twin.world.*: the PyBullet client, scenes, robot, renderers
     plants plants, safety                                                     (no PyBullet)
     loop   servo
-    spec   runfile, campaignfile, uncertainty: run and campaign files -> typed specs; unknowns and their samples
+    spec   runfile, campaignfile, uncertainty, calibration: run and campaign files -> typed specs; unknowns, their
+           samples and their calibration against real outcomes
     cell   cell: a run's world, plant, sensor and desired acquisition
     sinks  twin.sinks.*, campaign_store
     apps   twin.apps.*: replay, servo, campaign, table, analyze, bench, snapshot, plan-desired, ensemble
@@ -28,7 +29,7 @@ LAYERS = (
     ("world", ("twin.world",)),
     ("plants", ("twin.plants", "twin.safety")),
     ("loop", ("twin.servo",)),
-    ("spec", ("twin.runfile", "twin.campaignfile", "twin.uncertainty")),
+    ("spec", ("twin.runfile", "twin.campaignfile", "twin.uncertainty", "twin.calibration")),
     ("cell", ("twin.cell",)),
     ("sinks", ("twin.sinks", "twin.campaign_store")),
     ("apps", ("twin.apps",)),

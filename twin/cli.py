@@ -23,6 +23,7 @@ LAZY = {
     "analyze": "twin.apps.analyze:analyze_command",
     "plan-desired": "twin.apps.plan_desired:plan_desired_command",
     "ensemble-report": "twin.apps.ensemble_report:ensemble_report_command",
+    "calibrate": "twin.apps.calibrate:calibrate_command",
 }
 
 from twin.apps.cliutil import Finite, MethodName, fail, input_errors  # noqa: E402

@@ -356,9 +356,12 @@ def _paper(path, doc) -> dict:
     paper = keys(doc, "paper", (), METHODS)
     out = {}
     for m, p in paper.items():
-        keys(p, f"paper.{m}", ("outcome",), ("final_error", "note"))
+        keys(p, f"paper.{m}", ("outcome",), ("final_error", "note", "min_iterations"))
         choice(p["outcome"], f"paper.{m}.outcome", OUTCOMES_PAPER)
         entry = {"outcome": p["outcome"]}
+        if "min_iterations" in p:
+            entry["min_iterations"] = number(p["min_iterations"], f"paper.{m}.min_iterations", lo=1, hi=MAX_ITERATIONS,
+                                             integer=True)
         if "final_error" in p:
             fe = keys(p["final_error"], f"paper.{m}.final_error", ("t_mm", "r_deg"))
             entry["final_error"] = {

@@ -29,6 +29,9 @@ paper:    # what the paper reports for this experiment, for comparison
     final_error:
       t_mm: [0.1, -1.3, -0.1]
       r_deg: [0.0, 0.0, 0.0]
+    # the lights' switching shows on the real error curve (Fig. 9e) "around iterations 120 and 260": the real
+    # run was still going past ~260 iterations (a clue read off a figure: twin calibrate scores it softly)
+    min_iterations: 260
 cell: cell.yaml   # the real cell's shared unknowns (camera, sensor, the arm's look): one draw per sample for every experiment
 uncertain:   # what the paper does not give; `twin replay 6 --ensemble K` samples it (docs/ensembles.md)
   # Sensor-noise realisation: a nuisance, one seed per sample.

@@ -557,8 +557,8 @@ def build_report(out_dir, png: bool = True) -> str:
     if replay:
         for c in ens.get("cells", []):
             unk = _unknowns(c.get("unknowns"))
-            md.append(f"* **shared by every experiment of {c['file']}** (one draw per sample k, design seed "
-                      f"{c.get('design_seed')}): " + "; ".join(f"`{u.path}` {u.prior.describe()}" for u in unk.items))
+            md.append(f"* **shared by every experiment of {c['file']}** (one draw per sample k): " +
+                      "; ".join(f"`{u.path}` {u.prior.describe()}" for u in unk.items))
         for e in ens.get("experiments", []):
             unk = _unknowns(e.get("unknowns"))
             own = [u for u in unk.items if u.path not in (e.get("shared") or [])]

@@ -106,7 +106,7 @@ def paper_of(truth=TRUTH) -> dict:
     return out
 
 
-def toy_store(out: Path, K: int = 64, seed: int = 3, truth=TRUTH) -> Path:
+def toy_store(out: Path, K: int = 64, seed: int = 3, truth=TRUTH, with_paper: bool = True) -> Path:
     """A replay-ensemble store as `twin replay --ensemble K` writes one, the outcomes from toy_outcome."""
     from twin.runfile import CellSpec
 
@@ -116,7 +116,7 @@ def toy_store(out: Path, K: int = 64, seed: int = 3, truth=TRUTH) -> Path:
     own = parse_unknowns(OWN, source="toy")
     cell = CellSpec("cell.yaml", str(out.parent / "cell.yaml"), shared)
     design = replay_design([SimpleNamespace(experiment=e, cell=cell, uncertain=own) for e in THRESHOLDS], K, seed)
-    paper = paper_of(truth)
+    paper = paper_of(truth) if with_paper else {e: {} for e in THRESHOLDS}
     exps = [{"experiment": e, "run_file": f"{e}.yaml", "title": e, "methods": ["dhpvs", "hpvs-c1"], "paper": paper[e],
              "unknowns": {**SHARED, **OWN}, "shared": list(SHARED), "cell": cell.source,
              "design_seed": experiment_seed(seed, "replay")} for e in THRESHOLDS]
@@ -223,6 +223,8 @@ def test_bad_input_is_one_line(toy, tmp_path):
     assert res.exit_code == 2 and "no resolved run files" in res.output
     with CampaignStore.open_read(toy) as st:
         assert st.count() == 64 * 8 and "calibration_rounds" not in st.meta()
+    with pytest.raises(CalibrationError, match="no cell has a paper outcome"):
+        calibrate(toy_store(tmp_path / "nopaper", K=4, with_paper=False), tmp_path / "r3", png=False)
 
 
 # ------------------------------------------------------------------------------ real analytic ensembles
@@ -231,8 +233,7 @@ ANALYTIC = {
     "plant": {"kind": "free", "desired_pose": {"t_m": [0.0, 0.0, 1.5], "thetau_deg": [0.0, 90.0, 0.0]}},
     "methods": ["dhpvs"],
     "camera": {"width": 24},
-    "control": {"gain": 15.0},
-    "loop": {"max_iterations": 25},
+    "loop": {"max_iterations": 20},
     "cell": "cell.yaml",
     "uncertain": {"seed": "seed"},
 }
@@ -240,44 +241,48 @@ ANALYTIC = {
 
 @pytest.mark.slow
 def test_known_answer_with_real_analytic_ensembles_and_a_round(tmp_path):
-    """Four experiments of one analytic cell whose shared unknown (the start's x offset) decides
-    whether DHPVS converges in 25 iterations; the paper is the twin at the true value. The
-    posterior moves toward the truth, the leave-one-out log score beats the prior's, and a round
-    appends resampled samples to the same store (resumable: run ids of the round, the meta's record)."""
+    """Four analytic experiments of one cell whose shared unknown, the gain, decides whether DHPVS
+    reaches the CS criterion within 20 iterations (a larger start needs a larger gain); the paper is
+    the twin at the true gain. The posterior moves to the truth, the leave-one-out log score beats
+    the prior's, and a round appends resampled samples to the same store."""
+    from twin import api
     from twin.apps.ensemble import replay_ensemble
     from twin.runfile import load_run
 
-    (tmp_path / "cell.yaml").write_text(yaml.safe_dump({"uncertain": {"displacement.t_m.0": {"uniform": [0.0, 0.6]}}}))
-    truth = 0.1
-    specs = []
-    for name, dy in (("a", 0.02), ("b", 0.1), ("c", 0.2), ("d", 0.3)):
+    (tmp_path / "cell.yaml").write_text(yaml.safe_dump({"uncertain": {"control.gain": {"uniform": [2.0, 14.0]}}}))
+    truth = 7.0
+    specs, paper = [], {}
+    for name, tx in (("a", 0.03), ("b", 0.06), ("c", 0.12), ("d", 0.24)):
         doc = copy.deepcopy(ANALYTIC)
         doc["experiment"] = name
-        doc["displacement"] = {"t_m": [truth, dy, 0.0], "thetau_deg": [2.0, 0.0, 3.0]}
+        doc["displacement"] = {"t_m": [tx, 0.0, 0.02], "thetau_deg": [2.0, 0.0, 3.0]}
+        (tmp_path / f"{name}.yaml").write_text(yaml.safe_dump(doc))
+        s = api.run(load_run(tmp_path / f"{name}.yaml").with_fields({"control.gain": truth}), "dhpvs",
+                    out=tmp_path / "truth" / name, record=False)
+        doc["paper"] = {"dhpvs": {"outcome": "converged" if s.converged else
+                                  ("violation" if s.outcome == "violation" else "local_minimum")}}
+        paper[name] = doc["paper"]["dhpvs"]["outcome"]
         (tmp_path / f"{name}.yaml").write_text(yaml.safe_dump(doc))
         specs.append(load_run(tmp_path / f"{name}.yaml"))
-    # the paper: the twin at the truth
-    from twin import api
-
-    paper = {}
-    for s in specs:
-        out = api.run(s, "dhpvs", out=tmp_path / "truth" / s.experiment, record=False)
-        paper[s.experiment] = {"outcome": "converged" if out.converged else
-                               ("violation" if out.outcome == "violation" else "local_minimum")}
-    assert len({p["outcome"] for p in paper.values()}) >= 1
-    for s in specs:
-        doc = yaml.safe_load((tmp_path / f"{s.experiment}.yaml").read_text())
-        doc["paper"] = {"dhpvs": paper[s.experiment]}
-        (tmp_path / f"{s.experiment}.yaml").write_text(yaml.safe_dump(doc))
-    specs = [load_run(tmp_path / f"{s.experiment}.yaml") for s in specs]
+    assert len(set(paper.values())) == 2, paper   # the truth separates the experiments
     replay_ensemble(specs, 16, tmp_path / "ens", seed=1, workers=2, progress=False)
     res = calibrate(tmp_path / "ens", tmp_path / "rep", png=False)
-    x = next(u for u in res["unknowns"] if u["unknown"] == "displacement.t_m.0")
-    assert abs(x["posterior_mean"] - truth) < abs(x["prior_mean"] - truth), x
-    assert res["loo"]["log_score"]["posterior"] <= res["loo"]["log_score"]["prior"], res["loo"]
+    g = next(u for u in res["unknowns"] if u["unknown"] == "control.gain")
+    assert abs(g["posterior_mean"] - truth) < 1.5 and g["posterior_sd"] < 0.5 * 12 / math.sqrt(12), g
+    assert res["loo"]["log_score"]["posterior"] < res["loo"]["log_score"]["prior"], res["loo"]
     res2 = calibrate(tmp_path / "ens", tmp_path / "rep2", png=False, rounds=1, round_size=4, workers=2)
     with CampaignStore.open_read(tmp_path / "ens") as st:
         meta = st.meta()
         assert len(meta["calibration_rounds"]) == 1 and st.count() == 16 * 4 + 4 * 4
-        assert any("-k017r1-" in r["run_id"] for r in st.rows())
+        new = [r for r in st.rows() if "r1-" in r["run_id"]]
+    assert sorted({r["sample"] for r in new}) == [17, 18, 19, 20] and new[0]["run_id"] == "a-k017r1-dhpvs"
+    # the round's gains were drawn near the posterior, inside the prior's support
+    gains = [json.loads(r["unknowns_json"])["control.gain"] for r in new]
+    assert all(2.0 <= x <= 14.0 for x in gains) and abs(np.mean(gains) - truth) < 2.5, gains
     assert res2["n_samples"] == 20 and res2["model"]["rounds"] == 1
+    g2 = next(u for u in res2["unknowns"] if u["unknown"] == "control.gain")
+    assert abs(g2["posterior_mean"] - truth) < 1.5, g2
+    # a store grown by rounds is not resumed as a plain ensemble
+    res3 = CliRunner().invoke(cli, ["replay", str(tmp_path / "a.yaml"), "--ensemble", "16", "--resume", "--out",
+                                    str(tmp_path / "ens")])
+    assert res3.exit_code == 2 and "calibration round" in res3.output

@@ -188,14 +188,6 @@ def systematic_resample(w, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.searchsorted(cdf, (rng.random() + np.arange(n)) / n, side="right").clip(0, w.size - 1)
 
 
-def jitter(x_parents, x_all, w, lo: float, hi: float, rng: np.random.Generator) -> np.ndarray:
-    """ABC-SMC's perturbation of one continuous unknown: parents + N(0, 2 Var_w(x)) (Beaumont et al.
-    2009's kernel, twice the weighted variance), clipped to the prior's support [lo, hi]."""
-    _, sd = weighted_mean_std(x_all, w)
-    sd = max(sd, 1e-3 * (hi - lo))
-    return np.clip(np.asarray(x_parents, float) + rng.normal(0.0, math.sqrt(2.0) * sd, size=len(x_parents)), lo, hi)
-
-
 __all__ = ["label_noise_loglik", "lognormal_loglik", "soft_at_least", "normalise", "kish_ess", "predictive",
            "weighted_wilson", "smooth", "log_score", "brier", "climatology", "leave_one_out", "kl_binned",
-           "weighted_mean_std", "systematic_resample", "jitter", "EPS_PRIOR"]
+           "weighted_mean_std", "systematic_resample", "EPS_PRIOR"]

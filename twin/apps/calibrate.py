@@ -22,7 +22,7 @@ import numpy as np
 from twin import calibration as cal
 from twin.apps.ensemble_report import GROUP_OF, GROUPS, PAPER_GROUP, load_cells, outcome_class
 from twin.rundir import write_text
-from twin.uncertainty import Prior, Unknowns, parse_unknowns
+from twin.uncertainty import Unknowns, parse_unknowns
 from twin.validate import InputError
 
 C = len(GROUPS)
@@ -187,6 +187,8 @@ def log_importance(d: Data) -> np.ndarray:
     kernel proposal, weighted by how many samples each gave: the balance heuristic of multiple
     importance sampling), so that every run counts in one weighted sample of the posterior."""
     rounds = d.meta.get("calibration_rounds") or []
+    from scipy.special import logsumexp
+
     if not rounds:
         return np.zeros(len(d.samples))
     paths = [u for u in d.shared.items if u.prior.has_dimension]
@@ -209,13 +211,9 @@ def log_importance(d: Data) -> np.ndarray:
                 terms += np.stack([kernel_logpdf(xs, float(c), sd, lo, hi) for c in pv])
             else:
                 terms += np.stack([np.array([0.0 if xj == c else -np.inf for xj in x]) for c in pv])
-        from scipy.special import logsumexp
-
         lq = logsumexp(terms, axis=0)
         comps.append((sum(1 for s in d.samples if r["first"] <= s < r["first"] + r["n"]), lq))
     N = sum(n for n, _ in comps)
-    from scipy.special import logsumexp
-
     mix = logsumexp(np.stack([math.log(n / N) + lq for n, lq in comps if n > 0]), axis=0)
     return log_prior - mix
 

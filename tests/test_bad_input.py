@@ -5,6 +5,7 @@ accept although they mean nothing. (Faults -- kills, full disks, corrupt stores 
 test_faults.py; generated mutants are in test_fuzz.py.)"""
 
 import os
+import shutil
 
 import pytest
 import yaml
@@ -32,6 +33,7 @@ def write_run(tmp_path, path, value, name="bad.yaml"):
     d = mutate(yaml.safe_load(EXP1.read_text()), path, value)
     p = tmp_path / name
     p.write_text(yaml.safe_dump(d))
+    shutil.copy(EXP1.parent / "cell.yaml", tmp_path / "cell.yaml")   # the cell file the run file names
     return p
 
 

@@ -89,6 +89,7 @@ def test_run_file_scene_params(tmp_path):
 
     doc = yaml.safe_load((runs_dir() / "real" / "exp5.yaml").read_text())
     doc.pop("uncertain", None)
+    doc.pop("cell", None)   # the cell file sits beside the shipped run files, not beside p.yaml
     doc["scene"]["params"] = {"texture_scale": 2.0, "texture_detail": 0.5, "people_phase_seed": 3}
     spec = parse_run(doc, "p.yaml")
     assert spec.scene.overrides() == {"texture_scale": 2.0, "texture_detail": 0.5, "people_phase_seed": 3}

@@ -286,3 +286,56 @@ def test_known_answer_with_real_analytic_ensembles_and_a_round(tmp_path):
     res3 = CliRunner().invoke(cli, ["replay", str(tmp_path / "a.yaml"), "--ensemble", "16", "--resume", "--out",
                                     str(tmp_path / "ens")])
     assert res3.exit_code == 2 and "calibration round" in res3.output
+
+
+# ------------------------------------------------------------------------------ a toy campaign ensemble
+CAMPAIGN_THRESHOLDS = {("dhpvs", "d1"): 6.0, ("dhpvs", "d2"): 10.0, ("dhpvs", "d3"): 14.0,
+                       ("hpvs-c1", "d1"): 8.0, ("hpvs-c1", "d2"): 12.0, ("hpvs-c1", "d3"): 18.0}
+
+
+def toy_campaign_store(out: Path, K: int = 32, truth: float = 12.0, n_poses: int = 17) -> Path:
+    """A campaign-ensemble store: each sample a pose set of n_poses poses; pose p converges iff the
+    shared gain exceeds its cell's threshold plus the pose's own offset (-4..4 over the poses)."""
+    unk = parse_unknowns({"campaign.seed": "seed", "control.gain": {"uniform": [2.0, 22.0]}}, source="toy")
+    design = unk.design(K, 0)
+    offs = np.linspace(-4.0, 4.0, n_poses)
+    paper = {m: {} for m, _ in CAMPAIGN_THRESHOLDS}
+    for (m, dd), thr in CAMPAIGN_THRESHOLDS.items():
+        paper[m][dd] = {"cs": 100.0 * float((truth > thr + offs).sum()) / n_poses}
+    cfg = {"methods": ["dhpvs", "hpvs-c1"], "difficulties": {"d1": {}, "d2": {}, "d3": {}}, "paper": paper,
+           "n_poses": n_poses}
+    ens = {"k": K, "seed": 0, "unknowns": unk.to_doc()}
+    runs = []
+    for k in range(K):
+        for p in range(n_poses):
+            for (m, dd), thr in CAMPAIGN_THRESHOLDS.items():
+                runs.append((f"k{k + 1:03d}-p{p + 1:02d}-{dd}-{m}", k + 1, p + 1, dd, m, design[k].values, thr + offs[p]))
+    meta = {"kind": "campaign-ensemble", "name": "toy", "config_json": cfg, "ensemble": ens, "config_hash": "toy",
+            "n_runs": len(runs), "run_order": [r[0] for r in runs]}
+    with CampaignStore.create(out, meta) as st:
+        for i, (rid, k, p, dd, m, vals, thr) in enumerate(runs):
+            o = "converged" if vals["control.gain"] > thr else "local_minimum"
+            st.record_done(rid, i, p, dd, m, summary("sim", m, o, 1.0, 100), sample=k, unknowns=vals)
+    return out
+
+
+def test_campaign_ensemble_against_table_i_rates(tmp_path):
+    res = calibrate(toy_campaign_store(tmp_path / "camp"), tmp_path / "rep", png=False,
+                    write_priors=tmp_path / "post.yaml")
+    g = next(u for u in res["unknowns"] if u["unknown"] == "control.gain")
+    assert abs(g["posterior_mean"] - 12.0) < 1.0 and g["posterior_sd"] < 20 / math.sqrt(12) / 3, g
+    cells = {c["cell"]: c for c in res["cells"]}
+    assert set(cells) == {f"{lab} {dd}" for lab in ("DHPVS", "HPVS_c1") for dd in ("d1", "d2", "d3")}
+    for c in cells.values():
+        assert abs(c["posterior"]["cs_pct"] - c["paper"]) < 15, c
+        lo, hi = c["posterior"]["interval_pct"]
+        assert lo <= c["posterior"]["cs_pct"] <= hi
+    loo = res["loo"]
+    assert loo["held_out"] == "difficulty" and len(loo["cells"]) == 6
+    for base in ("prior", "climatology", "uniform"):
+        assert loo["log_score"]["posterior"] < loo["log_score"][base], loo
+    assert "Table I rates" in (tmp_path / "rep" / "calibration.md").read_text()
+    doc = yaml.safe_load((tmp_path / "post.yaml").read_text())
+    assert doc["uncertain"]["campaign.seed"] == "seed" and "normal" in doc["uncertain"]["control.gain"]
+    with pytest.raises(CalibrationError, match="rounds are built for replay ensembles only"):
+        calibrate(tmp_path / "camp", tmp_path / "rep2", png=False, rounds=1)

@@ -160,6 +160,62 @@ def leave_one_out(classes, y, groups, extra=None, C: int = 3, eps_prior=EPS_PRIO
     return out
 
 
+# ---------------------------------------------------------------------------------- rates (Table I)
+def rate_pmf(conv, n, n_obs: int) -> np.ndarray:
+    """[sample, y]: Binomial(y; n_obs, p_k) over y = 0..n_obs, p_k = (conv_k + 1/2) / (n_k + 1) the
+    twin's Jeffreys-smoothed success rate of sample k (its conv_k of n_k runs): the chance that
+    n_obs real runs give y successes if the real rate were the twin's."""
+    from scipy.stats import binom
+
+    p = (np.asarray(conv, float) + 0.5) / (np.asarray(n, float) + 1.0)
+    return binom.pmf(np.arange(n_obs + 1)[None, :], n_obs, p[:, None])
+
+
+def rate_loglik(y_obs, n_obs: int, conv, n) -> np.ndarray:
+    """log p(y_obs | theta_k) per sample, summed over cells: ``y_obs[c]`` successes of ``n_obs``
+    real runs per cell, ``conv[c, k]`` of ``n[c, k]`` twin runs (cells with no observation: y < 0)."""
+    conv, n = np.asarray(conv), np.asarray(n)
+    out = np.zeros(conv.shape[1])
+    for c, y in enumerate(y_obs):
+        if y >= 0:
+            out += np.log(rate_pmf(conv[c], n[c], n_obs)[:, y])
+    return out
+
+
+def rate_leave_one_out(y_obs, n_obs: int, conv, n, groups) -> list[dict]:
+    """Leave one group (a difficulty) out for rates: weights from the other groups' cells, each
+    held-out cell's count predicted by the weighted mixture of its samples' binomials. Baselines:
+    the prior ensemble (uniform weights), climatology (a binomial at the pooled rate of the other
+    groups' observed counts, Jeffreys-smoothed) and uniform over 0..n_obs. Scores: -log p(y_obs) and
+    the multi-class Brier over the n_obs + 1 counts."""
+    y_obs, groups = np.asarray(y_obs), np.asarray(groups)
+    conv, n = np.asarray(conv), np.asarray(n)
+    K = conv.shape[1]
+    out = []
+    from scipy.stats import binom
+
+    for g in dict.fromkeys(groups.tolist()):
+        held = np.flatnonzero(groups == g)
+        rest = np.flatnonzero(groups != g)
+        yr = np.where(np.isin(np.arange(len(y_obs)), rest), y_obs, -1)
+        w = normalise(rate_loglik(yr, n_obs, conv, n))
+        ys = y_obs[rest][y_obs[rest] >= 0]
+        p_clim = (ys.sum() + 0.5) / (n_obs * ys.size + 1.0)
+        for c in held:
+            if y_obs[c] < 0:
+                continue
+            pmf = rate_pmf(conv[c], n[c], n_obs)
+            p = {"posterior": w @ pmf, "prior": np.full(K, 1.0 / K) @ pmf,
+                 "climatology": binom.pmf(np.arange(n_obs + 1), n_obs, p_clim),
+                 "uniform": np.full(n_obs + 1, 1.0 / (n_obs + 1))}
+            out.append({"cell": int(c), "group": g, "y": int(y_obs[c]), "ess": kish_ess(w),
+                        "p": {k: float(v[y_obs[c]]) for k, v in p.items()},
+                        "mean_rate": {k: float((v * np.arange(n_obs + 1)).sum() / n_obs) for k, v in p.items()},
+                        "log_score": {k: log_score(v, y_obs[c]) for k, v in p.items()},
+                        "brier": {k: brier(v, y_obs[c]) for k, v in p.items()}})
+    return out
+
+
 # ---------------------------------------------------------------------------------- prior vs posterior
 def kl_binned(bins, w, n_bins: int) -> float:
     """KL(posterior || prior) in nats over the bins of one unknown: ``bins[k]`` the bin of sample k,
@@ -190,4 +246,4 @@ def systematic_resample(w, n: int, rng: np.random.Generator) -> np.ndarray:
 
 __all__ = ["label_noise_loglik", "lognormal_loglik", "soft_at_least", "normalise", "kish_ess", "predictive",
            "weighted_wilson", "smooth", "log_score", "brier", "climatology", "leave_one_out", "kl_binned",
-           "weighted_mean_std", "systematic_resample", "EPS_PRIOR"]
+           "weighted_mean_std", "systematic_resample", "rate_pmf", "rate_loglik", "rate_leave_one_out", "EPS_PRIOR"]

@@ -80,9 +80,8 @@ class Data:
 def load(out_dir) -> Data:
     """The arrays of a replay ensemble's store (CalibrationError when it is not one)."""
     meta, cells, rows, _ = load_cells(out_dir)
-    if meta.get("kind") != "replay-ensemble":
-        raise CalibrationError(f"{Path(out_dir) / 'results.sqlite'}: a {meta.get('kind')} store: twin calibrate reads "
-                               f"replay ensembles (`twin replay ... --ensemble K`); the campaign case is not built yet")
+    if meta.get("kind") == "campaign-ensemble":
+        return load_campaign(out_dir, meta, cells, rows)
     ens = meta.get("ensemble") or {}
     samples = sorted({r["sample"] for r in rows if r.get("sample") is not None})
     if not samples:
@@ -117,6 +116,109 @@ def load(out_dir) -> Data:
         raise CalibrationError(f"{Path(out_dir) / 'results.sqlite'}: no cell has a paper outcome to calibrate against")
     return Data(meta, [c.label for c in cells], [c.key[0] for c in cells], [c.key[1] for c in cells], papers, samples,
                 classes, final, iters, y, shared, own, values)
+
+
+@dataclass
+class CampaignData:
+    """A campaign ensemble's store as arrays: cells (method, difficulty) x samples; ``conv`` / ``n``
+    the converged and finished runs of each sample's pose set; ``y`` the paper's successes of
+    PAPER_POSES (-1: the paper gives no rate)."""
+
+    meta: dict
+    labels: list
+    difficulties: list
+    paper_cs: list
+    samples: list
+    conv: np.ndarray
+    n: np.ndarray
+    y: np.ndarray
+    shared: Unknowns
+    values: dict = field(default_factory=dict)   # sample -> {path: value}
+    own: dict = field(default_factory=dict)
+
+    def shared_values(self, path: str) -> list:
+        return [(self.values.get(s) or {}).get(path) for s in self.samples]
+
+
+#: Table I's rates are over the paper's 17 desired poses per cell.
+PAPER_POSES = 17
+
+
+def load_campaign(out_dir, meta, cells, rows) -> CampaignData:
+    samples = sorted({r["sample"] for r in rows if r.get("sample") is not None})
+    if not samples:
+        raise CalibrationError(f"{Path(out_dir) / 'results.sqlite'}: no finished runs to calibrate")
+    col = {s: j for j, s in enumerate(samples)}
+    conv = np.zeros((len(cells), len(samples)), int)
+    n = np.zeros((len(cells), len(samples)), int)
+    values = {}
+    for i, c in enumerate(cells):
+        for r in c.rows:
+            j = col[r["sample"]]
+            n[i, j] += 1
+            conv[i, j] += int(outcome_class(r) == "converged")
+            values.setdefault(r["sample"], json.loads(r["unknowns_json"] or "{}"))
+    y = np.array([-1 if c.paper_cs is None else int(round(c.paper_cs / 100 * PAPER_POSES)) for c in cells], int)
+    if not (y >= 0).any():
+        raise CalibrationError(f"{Path(out_dir) / 'results.sqlite'}: no cell has a paper rate to calibrate against")
+    shared = parse_unknowns((meta.get("ensemble") or {}).get("unknowns") or {}, source="ensemble meta")
+    return CampaignData(meta, [c.label for c in cells], [c.key[1] for c in cells], [c.paper_cs for c in cells],
+                        samples, conv, n, y, shared, values)
+
+
+def fit_campaign(d: CampaignData) -> dict:
+    """Weights from the binomial likelihood of the paper's rates, the posterior predictive rate per
+    cell (the weighted mixture of the samples' binomials over PAPER_POSES poses, with its 95 %
+    interval), posterior against prior, leave one difficulty out."""
+    loglik = cal.rate_loglik(d.y, PAPER_POSES, d.conv, d.n)
+    w = cal.normalise(loglik)
+    K = len(d.samples)
+    cells = []
+    for i, label in enumerate(d.labels):
+        pmf = cal.rate_pmf(d.conv[i], d.n[i], PAPER_POSES)
+        ks = np.arange(PAPER_POSES + 1)
+        entry = {"cell": label, "difficulty": d.difficulties[i], "paper": d.paper_cs[i],
+                 "paper_successes": None if d.y[i] < 0 else int(d.y[i])}
+        for name, wt in (("prior", np.full(K, 1.0 / K)), ("posterior", w)):
+            mix = wt @ pmf
+            cdf = np.cumsum(mix)
+            entry[name] = {"cs_pct": float(100 * (mix * ks).sum() / PAPER_POSES),
+                           "interval_pct": [float(100 * ks[np.searchsorted(cdf, 0.025)] / PAPER_POSES),
+                                            float(100 * ks[min(np.searchsorted(cdf, 0.975), PAPER_POSES)] / PAPER_POSES)],
+                           "p_paper": None if d.y[i] < 0 else float(mix[d.y[i]])}
+        cells.append(entry)
+    loo_cells = cal.rate_leave_one_out(d.y, PAPER_POSES, d.conv, d.n, d.difficulties)
+    keys = ("posterior", "prior", "climatology", "uniform")
+    loo = {"log_score": {k: float(sum(c["log_score"][k] for c in loo_cells)) for k in keys},
+           "brier": {k: float(sum(c["brier"][k] for c in loo_cells)) for k in keys},
+           "held_out": "difficulty", "cells": [dict(c, cell=d.labels[c["cell"]]) for c in loo_cells]}
+    return {"kind": "campaign", "ess": cal.kish_ess(w), "n_samples": K, "samples": d.samples, "weights": w.tolist(),
+            "loglik": loglik.tolist(), "cells": cells, "loo": loo, "unknowns": unknown_rows(d, w),
+            "model": {"likelihood": f"binomial over {PAPER_POSES} poses per cell, the twin's rate Jeffreys-smoothed",
+                      "rounds": 0}}
+
+
+def campaign_md(res: dict, out_dir) -> str:
+    loo = res["loo"]
+    md = [f"# Calibration of {out_dir} (Table I rates)", "",
+          f"{res['n_samples']} samples (pose sets); Kish ESS {res['ess']:.1f}. Likelihood: {res['model']['likelihood']}; "
+          f"docs/calibration.md.", "",
+          "| cell | paper CS % | prior CS % [95 % predictive, 17 poses] | posterior CS % [95 %] |", "|---|---|---|---|"]
+    for c in res["cells"]:
+        pr, po = c["prior"], c["posterior"]
+        paper = "–" if c["paper"] is None else f"{c['paper']:.0f}"
+        md.append(f"| {c['cell']} | {paper} | {pr['cs_pct']:.0f} "
+                  f"[{pr['interval_pct'][0]:.0f}, {pr['interval_pct'][1]:.0f}] | {po['cs_pct']:.0f} "
+                  f"[{po['interval_pct'][0]:.0f}, {po['interval_pct'][1]:.0f}] |")
+    md += ["", "## Leave one difficulty out", "", "| predictor | summed log score | summed Brier (counts) |",
+           "|---|---|---|"]
+    for k in ("posterior", "prior", "climatology", "uniform"):
+        md.append(f"| {k} | {loo['log_score'][k]:.3f} | {loo['brier'][k]:.3f} |")
+    md += ["", "## Posterior against prior (binned KL, nats)", "", "| unknown | prior | KL | KL by chance |",
+           "|---|---|---|---|"]
+    for u in sorted(res["unknowns"], key=lambda r: -r["kl"]):
+        md.append(f"| `{u['unknown']}` | {u['prior']} | {u['kl']:.3f} | {u['kl_chance']:.2f} |")
+    return "\n".join(md) + "\n"
 
 
 # ---------------------------------------------------------------------------------- likelihood
@@ -511,6 +613,11 @@ def calibrate(out_dir, report=None, rounds: int = 0, write_priors=None, seed: in
     out_dir = Path(out_dir)
     report = Path(report) if report is not None else out_dir
     d = load(out_dir)
+    if isinstance(d, CampaignData):
+        if rounds:
+            raise CalibrationError(f"{out_dir}: --rounds: rounds are built for replay ensembles only (a campaign "
+                                   f"ensemble's rounds would rerun whole pose sets)")
+        return _write(out_dir, report, d, fit_campaign(d), campaign_md, write_priors, png)
     past = list(d.meta.get("calibration_rounds") or [])
     if past and rounds:   # an interrupted round is finished first (its samples are in the meta)
         rep = run_round(out_dir, d, past[-1], new=False, workers=workers, progress=progress)
@@ -528,11 +635,15 @@ def calibrate(out_dir, report=None, rounds: int = 0, write_priors=None, seed: in
         _check_round(out_dir, run_round(out_dir, d, record, new=True, workers=workers, progress=progress), no)
         d = load(out_dir)
         res = fit(d)
+    return _write(out_dir, report, d, res, report_md, write_priors, png)
+
+
+def _write(out_dir, report: Path, d, res: dict, md, write_priors, png: bool) -> dict:
     from twin.rundir import make_dir
 
     make_dir(report)
     write_text(report / "calibration.json", dumps(res) + "\n")
-    write_text(report / "calibration.md", report_md(res, out_dir))
+    write_text(report / "calibration.md", md(res, out_dir))
     if png:
         posterior_figure(report / "posterior.png", res)
     if write_priors is not None:
@@ -541,8 +652,9 @@ def calibrate(out_dir, report=None, rounds: int = 0, write_priors=None, seed: in
         doc = {"title": f"posterior of {out_dir} (twin calibrate, ESS {res['ess']:.1f})",
                "uncertain": posterior_priors(d, np.asarray(res["weights"]))}
         parse_unknowns(doc["uncertain"], source=str(write_priors))   # what it writes, it reads
-        write_text(Path(write_priors), "# the posterior of the cell's shared unknowns: a cell file "
-                   "(name it in a run file's cell: key; docs/calibration.md)\n" + yaml.safe_dump(doc, sort_keys=False))
+        write_text(Path(write_priors), "# the posterior of the shared unknowns as priors: a cell file for replay run "
+                   "files (their cell: key), or a campaign file's uncertain: section (docs/calibration.md)\n" +
+                   yaml.safe_dump(doc, sort_keys=False))
     return res
 
 
@@ -570,8 +682,9 @@ def calibrate_command(out_dir, report, rounds, round_size, write_priors, seed, w
     except input_errors() as exc:
         fail(str(exc))
     loo = res["loo"]
-    click.echo(f"ESS {res['ess']:.1f} of {res['n_samples']} samples; in sample the paper's outcome is modal in "
-               f"{res['in_sample']['modal_is_paper']}/{res['in_sample']['n_paper_cells']} cells; leave-one-out log score "
+    fit = (f"in sample the paper's outcome is modal in {res['in_sample']['modal_is_paper']}/"
+           f"{res['in_sample']['n_paper_cells']} cells" if "in_sample" in res else "Table I rates")
+    click.echo(f"ESS {res['ess']:.1f} of {res['n_samples']} samples; {fit}; leave-one-out log score "
                f"{loo['log_score']['posterior']:.2f} (prior {loo['log_score']['prior']:.2f}, climatology "
                f"{loo['log_score']['climatology']:.2f}, uniform {loo['log_score']['uniform']:.2f})")
     click.echo(f"wrote {Path(report or out_dir) / 'calibration.md'}, calibration.json" +

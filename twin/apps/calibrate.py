@@ -1,5 +1,6 @@
 """`twin calibrate DIR`: the twin's unknowns calibrated against the paper's real outcomes over a
-replay ensemble's store (``twin replay ... --ensemble K``): importance weights per sample, the
+replay ensemble's store (``twin replay ... --ensemble K``; a campaign ensemble's against Table I's
+rates: :func:`fit_campaign`): importance weights per sample, the
 posterior predictive per cell, posterior against prior per unknown, leave-one-experiment-out
 scores beside three baselines, sequential rounds (resample, jitter, rerun into the same store) and
 the posterior as a cell file of priors. The model and every choice: docs/calibration.md; the
@@ -673,7 +674,8 @@ def _write(out_dir, report: Path, d, res: dict, md, write_priors, png: bool) -> 
 @click.option("--workers", type=click.IntRange(1, 256), default=None, help="pool workers of the rounds' runs")
 @click.option("--no-png", is_flag=True, help="no posterior.png")
 def calibrate_command(out_dir, report, rounds, round_size, write_priors, seed, workers, no_png):
-    """Calibrate the unknowns of the replay ensemble in DIR against the paper's outcomes."""
+    """Calibrate the unknowns of the ensemble in DIR against the paper's outcomes (a replay ensemble)
+    or Table I's rates (a campaign ensemble)."""
     from twin.apps.cliutil import fail, input_errors
 
     try:

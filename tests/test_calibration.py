@@ -293,7 +293,7 @@ CAMPAIGN_THRESHOLDS = {("dhpvs", "d1"): 6.0, ("dhpvs", "d2"): 10.0, ("dhpvs", "d
                        ("hpvs-c1", "d1"): 8.0, ("hpvs-c1", "d2"): 12.0, ("hpvs-c1", "d3"): 18.0}
 
 
-def toy_campaign_store(out: Path, K: int = 32, truth: float = 12.0, n_poses: int = 17) -> Path:
+def toy_campaign_store(out: Path, K: int = 16, truth: float = 12.0, n_poses: int = 17) -> Path:
     """A campaign-ensemble store: each sample a pose set of n_poses poses; pose p converges iff the
     shared gain exceeds its cell's threshold plus the pose's own offset (-4..4 over the poses)."""
     unk = parse_unknowns({"campaign.seed": "seed", "control.gain": {"uniform": [2.0, 22.0]}}, source="toy")

@@ -128,7 +128,7 @@ def toy_store(out: Path, K: int = 64, seed: int = 3, truth=TRUTH, with_paper: bo
                 runs.append((f"{e}-k{k + 1:03d}-{m}", k + 1, e, m, vals))
     ens = {"k": K, "seed": seed, "experiments": exps,
            "cells": [{"file": cell.source, "title": "", "unknowns": SHARED}]}
-    meta = {"kind": "replay-ensemble", "name": "toy", "config_json": ens, "ensemble": ens, "config_hash": "toy",
+    meta = {"kind": "replay-ensemble", "name": "toy", "config_json": ens, "ensemble": ens, "config_hash": "0" * 64,
             "n_runs": len(runs), "run_order": [r[0] for r in runs]}
     with CampaignStore.create(out, meta) as st:
         for i, (rid, k, e, m, vals) in enumerate(runs):
@@ -305,12 +305,16 @@ def toy_campaign_store(out: Path, K: int = 16, truth: float = 12.0, n_poses: int
     cfg = {"methods": ["dhpvs", "hpvs-c1"], "difficulties": {"d1": {}, "d2": {}, "d3": {}}, "paper": paper,
            "n_poses": n_poses}
     ens = {"k": K, "seed": 0, "unknowns": unk.to_doc()}
+    from twin.campaign_store import campaign_run_id, sample_run_id
+
     runs = []
-    for k in range(K):
+    for k in range(K):   # the expansion's order: sample, pose, difficulty, method
         for p in range(n_poses):
-            for (m, dd), thr in CAMPAIGN_THRESHOLDS.items():
-                runs.append((f"k{k + 1:03d}-p{p + 1:02d}-{dd}-{m}", k + 1, p + 1, dd, m, design[k].values, thr + offs[p]))
-    meta = {"kind": "campaign-ensemble", "name": "toy", "config_json": cfg, "ensemble": ens, "config_hash": "toy",
+            for dd in ("d1", "d2", "d3"):
+                for m in ("dhpvs", "hpvs-c1"):
+                    runs.append((sample_run_id(k + 1, campaign_run_id(p + 1, dd, m)), k + 1, p + 1, dd, m,
+                                 design[k].values, CAMPAIGN_THRESHOLDS[m, dd] + offs[p]))
+    meta = {"kind": "campaign-ensemble", "name": "toy", "config_json": cfg, "ensemble": ens, "config_hash": "0" * 64,
             "n_runs": len(runs), "run_order": [r[0] for r in runs]}
     with CampaignStore.create(out, meta) as st:
         for i, (rid, k, p, dd, m, vals, thr) in enumerate(runs):

@@ -269,9 +269,10 @@ def sample_run_id(sample: int, run_id: str) -> str:
     return f"k{sample:03d}-{run_id}"
 
 
-def replay_run_id(experiment: str, sample: int, method: str) -> str:
-    """A replay ensemble's run id: ``<experiment>-k<sample:03d>-<method>``."""
-    return f"{experiment}-k{sample:03d}-{method}"
+def replay_run_id(experiment: str, sample: int, method: str, round_no: int | None = None) -> str:
+    """A replay ensemble's run id: ``<experiment>-k<sample:03d>-<method>``; a calibration round's
+    sample: ``<experiment>-k<sample:03d>r<round>-<method>``."""
+    return f"{experiment}-k{sample:03d}{'' if round_no is None else f'r{round_no}'}-{method}"
 
 
 def _meta_error(path, fld, expected, got) -> CampaignStoreError:
@@ -309,6 +310,9 @@ def run_index(meta: dict, path="results.sqlite") -> dict:
             exps = [(e["experiment"], list(e["methods"])) for e in ens["experiments"]]
             for k in range(1, int(ens["k"]) + 1):
                 runs += [(replay_run_id(e, k, m), 1, "real", m, k, e) for e, ms in exps for m in ms]
+            for r in meta.get("calibration_rounds") or []:   # `twin calibrate --rounds`: samples appended after
+                for k in range(int(r["first"]), int(r["first"]) + int(r["n"])):
+                    runs += [(replay_run_id(e, k, m, int(r["round"])), 1, "real", m, k, e) for e, ms in exps for m in ms]
         else:
             poses = range(1, int(cfg["n_poses"]) + 1)
             diffs, methods = list(cfg["difficulties"]), list(cfg["methods"])

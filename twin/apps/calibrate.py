@@ -486,6 +486,7 @@ def round_runs(d: Data, record: dict) -> list:
     import dataclasses
 
     from twin.apps.ensemble import cell_key, expand_replay
+    from twin.campaign_store import replay_run_id
     from twin.runfile import CellSpec, parse_run
 
     ens = d.meta["ensemble"]
@@ -503,10 +504,8 @@ def round_runs(d: Data, record: dict) -> list:
         specs.append(spec)
     shared = {cell_key(s.cell): record["values"] for s in specs if s.cell is not None}
     runs = expand_replay(specs, record["n"], int(ens["seed"]), shared=shared, first=record["first"])
-    n0 = int(record["seq_base"])
-    tag = record["round"]
-    return [dataclasses.replace(r, run_id=r.run_id.replace(f"-k{r.sample:03d}-", f"-k{r.sample:03d}r{tag}-"),
-                                seq=n0 + r.seq) for r in runs]
+    return [dataclasses.replace(r, run_id=replay_run_id(r.experiment, r.sample, r.method, int(record["round"])),
+                                seq=int(record["seq_base"]) + r.seq) for r in runs]
 
 
 def run_round(out_dir, d: Data, record: dict, new: bool, workers=None, progress=None):

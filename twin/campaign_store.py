@@ -11,6 +11,9 @@ Tables:
         kind          'campaign' (absent in older databases), 'replay-ensemble' or
                       'campaign-ensemble' (``--ensemble``; then ``ensemble``: K, seed, design,
                       the unknowns per experiment).
+        calibration_rounds  replay ensembles grown by ``twin calibrate --rounds``: per round its
+                      number, first sample, size, parents and kernel (their runs follow the
+                      design's in the run order).
         store_format  :data:`STORE_FORMAT` (absent: format 1, the columns up to ``error``).
     runs(run_id PRIMARY KEY, seq, pose, difficulty, method, status, outcome, cs, tl_m, ta_m2,
          cn_mean, cn_start, iterations, final_t_mm, final_r_deg, initial_t_mm, initial_r_deg,

@@ -21,7 +21,9 @@ import click
 import numpy as np
 
 from twin import calibration as cal
-from twin.apps.ensemble_report import GROUP_OF, GROUPS, PAPER_GROUP, load_cells, outcome_class
+from twin.apps.ensemble_report import GROUPS, load_cells, outcome_class
+from twin.records import OUTCOME_GROUP as GROUP_OF
+from twin.records import PAPER_OUTCOME_GROUP as PAPER_GROUP
 from twin.rundir import write_text
 from twin.uncertainty import Unknowns, parse_unknowns
 from twin.validate import InputError

@@ -11,6 +11,9 @@ Tables:
         kind          'campaign' (absent in older databases), 'replay-ensemble' or
                       'campaign-ensemble' (``--ensemble``; then ``ensemble``: K, seed, design,
                       the unknowns per experiment).
+        calibration_rounds  replay ensembles grown by ``twin calibrate --rounds``: per round its
+                      number, first sample, size, parents and kernel (their runs follow the
+                      design's in the run order).
         store_format  :data:`STORE_FORMAT` (absent: format 1, the columns up to ``error``).
     runs(run_id PRIMARY KEY, seq, pose, difficulty, method, status, outcome, cs, tl_m, ta_m2,
          cn_mean, cn_start, iterations, final_t_mm, final_r_deg, initial_t_mm, initial_r_deg,
@@ -269,9 +272,10 @@ def sample_run_id(sample: int, run_id: str) -> str:
     return f"k{sample:03d}-{run_id}"
 
 
-def replay_run_id(experiment: str, sample: int, method: str) -> str:
-    """A replay ensemble's run id: ``<experiment>-k<sample:03d>-<method>``."""
-    return f"{experiment}-k{sample:03d}-{method}"
+def replay_run_id(experiment: str, sample: int, method: str, round_no: int | None = None) -> str:
+    """A replay ensemble's run id: ``<experiment>-k<sample:03d>-<method>``; a calibration round's
+    sample: ``<experiment>-k<sample:03d>r<round>-<method>``."""
+    return f"{experiment}-k{sample:03d}{'' if round_no is None else f'r{round_no}'}-{method}"
 
 
 def _meta_error(path, fld, expected, got) -> CampaignStoreError:
@@ -309,6 +313,9 @@ def run_index(meta: dict, path="results.sqlite") -> dict:
             exps = [(e["experiment"], list(e["methods"])) for e in ens["experiments"]]
             for k in range(1, int(ens["k"]) + 1):
                 runs += [(replay_run_id(e, k, m), 1, "real", m, k, e) for e, ms in exps for m in ms]
+            for r in meta.get("calibration_rounds") or []:   # `twin calibrate --rounds`: samples appended after
+                for k in range(int(r["first"]), int(r["first"]) + int(r["n"])):
+                    runs += [(replay_run_id(e, k, m, int(r["round"])), 1, "real", m, k, e) for e, ms in exps for m in ms]
         else:
             poses = range(1, int(cfg["n_poses"]) + 1)
             diffs, methods = list(cfg["difficulties"]), list(cfg["methods"])

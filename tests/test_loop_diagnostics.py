@@ -177,6 +177,7 @@ def test_the_loop_settings_are_valid_prior_paths():
     doc["uncertain"] = {"plant.command": {"choice": ["velocity", "step"]},
                         "plant.step_period_s": {"uniform": [0.2, 0.5]}, "control.gain": {"uniform": [0.6, 1.5]},
                         "plant.latency_frames": {"choice": [0, 1]}, "safety.enforce": {"choice": [True, False]}}
+    doc.pop("cell", None)                                   # the shared unknowns are not what this checks
     spec = parse_run(doc, "priors.yaml")
     assert {u.path for u in spec.uncertain.items} >= {"plant.command", "plant.step_period_s", "control.gain"}
     s = spec.with_fields({"plant.command": "step", "plant.step_period_s": 0.25, "control.gain": 1.2})

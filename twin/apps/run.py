@@ -23,6 +23,16 @@ from twin.sinks.progress import ProgressSink
 from twin.sinks.summary import SummarySink
 
 
+def executed_doc(spec: RunSpec) -> dict:
+    """The run file of what ran: the spec's document without its unknowns (``uncertain``, and the
+    ``cell`` file that declares the shared ones), which a single run does not use -- so that it
+    reads back anywhere (``twin analyze --counterfactual`` re-runs it)."""
+    doc = spec.to_doc()
+    doc.pop("uncertain", None)
+    doc.pop("cell", None)
+    return doc
+
+
 def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
     """Every resolved setting of a run, as its summary records it; ``run``: the run file as
     resolved (:meth:`RunSpec.to_doc`, the unknowns' values in place), from which the run can be
@@ -44,7 +54,7 @@ def run_configuration(spec: RunSpec, method: str, cell, servo) -> dict:
         "sensor": cell.sensor.describe(),
         "seed": spec.seed,
         "n_pixels": getattr(getattr(servo, "feature", None), "n_pixels", None),
-        "run": spec.to_doc(),
+        "run": executed_doc(spec),
     }
 
 

@@ -39,6 +39,7 @@ def _run_spec(run: RunDir):
     doc = (run.summary.configuration or {}).get("run")
     if not isinstance(doc, dict):
         return None
+    doc = {k: v for k, v in doc.items() if k not in ("uncertain", "cell")}   # a single run uses no unknowns
     return parse_run(doc, str(run.dir / SUMMARY))
 
 

@@ -2,7 +2,7 @@
 
 Every flag is checked here, at the edge (types with ranges; numbers finite); run files and the
 other inputs are checked by their loaders. Exit codes: 0 whenever a run executed, whatever its
-outcome; 2 with a one-line reason for bad input (a malformed file names the file and the field; a
+outcome (with a gate, ``--expect``: 0 when every cell agrees, 1 when one differs); 2 with a one-line reason for bad input (a malformed file names the file and the field; a
 flag names the flag); 130 / 143 when interrupted by SIGINT / SIGTERM.
 """
 
@@ -101,9 +101,17 @@ def cli():
               help="--ensemble: run on a Ray cluster ('auto': the running one; 'local': start one here)")
 @click.option("--resume", is_flag=True, help="--ensemble: continue DIR, skipping its finished runs")
 @click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
+@click.option("--expect", default=None, metavar="paper|FILE",
+              help="gate: exit 1 when a cell differs from the run file's paper: section, or from FILE, the replay.json of "
+                   "an earlier replay (outcome class; final error where both converged) (docs/ci.md)")
+@click.option("--tolerance-mm", type=Finite(0.0, 1e6), default=None,
+              help="--expect FILE: final translation error tolerance where both converged [1 mm]")
+@click.option("--junit", default=None, type=click.Path(dir_okay=False),
+              help="--expect: also write the gate as JUnit XML, one testcase per (experiment, method) cell")
 def replay(which, method, width, max_iter, out, no_record, preset, render_workers, seed, renderer, self_mask, ensemble_k,
-           workers, ray_address, resume, record):
+           workers, ray_address, resume, record, expect, tolerance_mm, junit):
     """Replay real experiment WHICH (1..6, a list such as 1,5,6, 'all' or a run-file PATH) and print paper vs twin."""
+    from twin.apps import gate
     from twin.apps.replay import replay_main
 
     if ensemble_k is None:
@@ -115,7 +123,11 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
         fail("--no-record: not with --ensemble (ensemble runs record nothing unless --record)")
     elif render_workers != "0":
         fail("--render-workers: not with --ensemble (each ensemble worker renders its own lenses)")
+    if ensemble_k is not None and (expect or junit):
+        fail(f"{'--expect' if expect else '--junit'}: not with --ensemble (the gate checks a single replay's cells)")
     try:
+        gate.check_flags(expect, tolerance_mm, "--tolerance-mm", junit)
+        reference = expect if expect in (None, "paper") else gate.load_replay_expectation(expect)
         if ensemble_k is not None:
             from twin.apps.ensemble import ensemble_main
 
@@ -124,8 +136,13 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
             if code:
                 sys.exit(code)
             return
-        replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record, preset=preset,
-                    render_workers=int(render_workers), seed=seed, renderer=renderer, self_mask=self_mask)
+        rows = replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record, preset=preset,
+                           render_workers=int(render_workers), seed=seed, renderer=renderer, self_mask=self_mask)
+        if reference is not None:
+            checks = gate.replay_checks(rows, reference, gate.TOLERANCE_MM if tolerance_mm is None else tolerance_mm)
+            code = gate.finish(checks, junit, f"gate (--expect {expect})")
+            if code:
+                sys.exit(code)
     except input_errors() as exc:
         fail(str(exc))
 

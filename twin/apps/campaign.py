@@ -70,6 +70,7 @@ from typing import Callable
 
 import click
 
+from twin.apps.table import gate_options
 from twin.campaignfile import (POSE_SEED, CampaignError, CampaignSpec, config_hash,  # noqa: F401 - the campaign's
                                load_campaign, parse_campaign, run_spec)                # file, used with it
 from twin.campaign_store import campaign_run_id, sample_run_id
@@ -753,13 +754,21 @@ def interrupted_message(rep) -> str:
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
               help="--ensemble: the ensemble's seed")
 @click.option("--record", is_flag=True, help="--ensemble: also write a Rerun recording of every run")
-def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, ensemble_k, seed, record):
+@gate_options
+def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, ensemble_k, seed, record, expect,
+             tolerance_pp, junit):
     """Run the campaign CONFIG (e.g. runs/sim/table1.yaml) into DIR/results.sqlite."""
+    from twin.apps import gate
     from twin.campaign_store import CampaignStoreError
     from twin.apps.cliutil import fail, input_errors
 
-    if ensemble_k is not None and (limit is not None or dry_run):
-        fail(f"{'--limit' if limit is not None else '--dry-run'}: not with --ensemble")
+    if ensemble_k is not None and (limit is not None or dry_run or expect):
+        fail(f"{'--limit' if limit is not None else '--dry-run' if dry_run else '--expect'}: not with --ensemble")
+    try:
+        gate.check_flags(expect, tolerance_pp, "--tolerance-pp", junit)
+        reference = None if expect is None or dry_run else gate.load_campaign_expectation(expect)
+    except gate.GateError as exc:
+        fail(str(exc))
     if ensemble_k is None and (seed or record):
         fail(f"{'--seed' if seed else '--record'}: only with --ensemble K")
     rep = None
@@ -792,5 +801,11 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
     if ensemble_k is None:
         click.echo(report_line(rep))
         code = exit_status(rep)
+        if code is None and reference is not None:
+            try:
+                code = gate.finish(gate.directory_checks(rep.out_dir, reference, gate.TOLERANCE_PP if tolerance_pp is None
+                                                         else tolerance_pp), junit, f"gate (--expect {expect})") or None
+            except input_errors() as exc:
+                fail(str(exc))
     if code:
         sys.exit(code)

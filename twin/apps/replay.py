@@ -52,6 +52,10 @@ def _fmt_err(e) -> str:
 
 
 def table_rows(summaries) -> list[dict]:
+    """The paper-vs-twin table's rows (replay.md's columns), with the fields a gate reads
+    (:func:`twin.apps.gate.replay_fields`)."""
+    from twin.apps.gate import replay_fields
+
     rows = []
     for s in summaries:
         p = s.paper
@@ -60,7 +64,7 @@ def table_rows(summaries) -> list[dict]:
             "paper": (p or {}).get("outcome", "not reported"), "paper_error": _fmt_err((p or {}).get("final_error")),
             "twin": s.outcome + (f" ({s.violation.kind})" if s.violation else ""),
             "twin_error": _fmt_err(s.final_error), "iterations": s.iterations,
-            "agreement": agreement(p, s),
+            "agreement": agreement(p, s), **replay_fields(s),
         })
     return rows
 
@@ -100,7 +104,8 @@ def flag_changes(width=None, max_iter=None, preset=None, seed=None, renderer=Non
 
 
 def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None,
-                renderer=None, self_mask=None):
+                renderer=None, self_mask=None) -> list[dict]:
+    """Replay the cells, print and write replay.md / replay.json; returns the rows."""
     specs = [load_run(p) for p in resolve_runs(which)]
     changes = flag_changes(width, max_iter, preset, seed, renderer, self_mask)
     todo = []
@@ -115,6 +120,7 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None, r
     click.echo("\n" + md)
     write_text(out / "replay.md", md)
     write_text(out / "replay.json", json.dumps(rows, indent=2))
+    return rows
 
 
 def servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,

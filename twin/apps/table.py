@@ -241,9 +241,10 @@ def figure(path: Path, out_dir: Path, rows, agg, paper, methods, difficulties, n
     plt.close(fig)
 
 
-def build_table(out_dir, png: bool = True) -> str:
-    """Read DIR/results.sqlite, write table.md / table.csv / table.png; returns the Markdown."""
-    from twin.campaign_store import CampaignStore, left_out
+def read_campaign(out_dir) -> dict:
+    """A campaign directory's store read for its table: {meta, cfg, rows ('done'), errors, invalid,
+    methods, difficulties, paper (:func:`paper_values`)}."""
+    from twin.campaign_store import CampaignStore
 
     out_dir = Path(out_dir)
     with CampaignStore.open_read(out_dir) as store:
@@ -259,7 +260,18 @@ def build_table(out_dir, png: bool = True) -> str:
     cfg = meta.get("config_json") or {}
     methods = [m for m in cfg.get("methods", list(LABELS))]
     difficulties = list((cfg.get("difficulties") or {}).keys()) or sorted({r["difficulty"] for r in rows})
-    paper = paper_values(cfg.get("paper"))
+    return {"meta": meta, "cfg": cfg, "rows": rows, "errors": errors, "invalid": invalid, "methods": methods,
+            "difficulties": difficulties, "paper": paper_values(cfg.get("paper"))}
+
+
+def build_table(out_dir, png: bool = True) -> str:
+    """Read DIR/results.sqlite, write table.md / table.csv / table.png; returns the Markdown."""
+    from twin.campaign_store import left_out
+
+    out_dir = Path(out_dir)
+    c = read_campaign(out_dir)
+    meta, cfg, rows, errors, invalid = c["meta"], c["cfg"], c["rows"], c["errors"], c["invalid"]
+    methods, difficulties, paper = c["methods"], c["difficulties"], c["paper"]
     agg_all = aggregate(rows, methods, difficulties)
     agg_cs = aggregate(rows, methods, difficulties, converged_only=True)
     n_total = meta.get("n_runs")
@@ -295,18 +307,42 @@ def build_table(out_dir, png: bool = True) -> str:
     return text
 
 
+def gate_options(f):
+    """The campaign gate's flags (``twin table``, ``twin campaign``; :mod:`twin.apps.gate`)."""
+    from twin.apps.cliutil import Finite
+
+    f = click.option("--junit", default=None, type=click.Path(dir_okay=False),
+                     help="--expect: also write the gate as JUnit XML, one testcase per cell and ordering")(f)
+    f = click.option("--tolerance-pp", type=Finite(0.0, 100.0), default=None,
+                     help="--expect: CS tolerance per (method, difficulty) cell in percentage points [10]")(f)
+    return click.option("--expect", default=None, metavar="paper|FILE",
+                        help="gate: exit 1 when a cell's CS or an ordering of DHPVS over both HPVS differs from the "
+                             "campaign file's paper: section or from FILE, the table.csv of an earlier `twin table` "
+                             "(docs/ci.md)")(f)
+
+
 @click.command()
 @click.argument("out_dir", metavar="DIR", type=click.Path(file_okay=False))
 @click.option("--no-png", is_flag=True, help="skip the figure")
-def table(out_dir, no_png):
+@gate_options
+def table(out_dir, no_png, expect, tolerance_pp, junit):
     """Aggregate DIR/results.sqlite into the paper's Table I (table.md, table.csv, table.png)."""
-    from twin.campaign_store import CampaignStoreError
+    import sys
+
+    from twin.apps import gate
     from twin.apps.cliutil import fail
-    from twin.rundir import OutputError
+    from twin.validate import InputError
 
     try:
+        gate.check_flags(expect, tolerance_pp, "--tolerance-pp", junit)
+        reference = None if expect is None else gate.load_campaign_expectation(expect)
         text = build_table(out_dir, png=not no_png)
-    except (CampaignStoreError, OutputError) as exc:  # the store, or DIR cannot take the files
+        click.echo(text)
+        click.echo(f"wrote {Path(out_dir) / 'table.md'}, table.csv" + ("" if no_png else ", table.png"))
+        if reference is not None:
+            code = gate.finish(gate.directory_checks(out_dir, reference, gate.TOLERANCE_PP if tolerance_pp is None
+                                                     else tolerance_pp), junit, f"gate (--expect {expect})")
+            if code:
+                sys.exit(code)
+    except InputError as exc:
         fail(str(exc))
-    click.echo(text)
-    click.echo(f"wrote {Path(out_dir) / 'table.md'}, table.csv" + ("" if no_png else ", table.png"))

@@ -19,6 +19,7 @@ import click  # noqa: E402
 LAZY = {
     "snapshot": "twin.apps.snapshot:snapshot",
     "campaign": "twin.apps.campaign:campaign",
+    "domain": "twin.apps.domain:domain_command",
     "table": "twin.apps.table:table",
     "analyze": "twin.apps.analyze:analyze_command",
     "plan-desired": "twin.apps.plan_desired:plan_desired_command",

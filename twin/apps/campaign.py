@@ -149,6 +149,26 @@ def free_space(spec: CampaignSpec, scene=None, rig_collision=None) -> _FreeSpace
                       (lambda: None) if world is None else world.close)
 
 
+def start_ok(space: _FreeSpace, ps, T_world_desired, t_m, thetau_deg) -> bool:
+    """May a run start at ``T_world_start = T_world_desired @ exp(Δr)``: the rig origin inside the
+    scene's bounds, the whole camera ``ps.start_clearance_m`` clear, and, if ``ps.path_clearance_m``
+    is set, every point of the straight segment start -> desired (5 cm steps) that clear (``ps``:
+    the campaign's :class:`PoseSampling`)."""
+    import numpy as np
+
+    from twin.geometry import pose_from_tu
+
+    T_start = T_world_desired @ pose_from_tu(t_m, thetau_deg)
+    a = T_start[:3, 3]
+    if not space.inside(a) or space.rig_clearance(T_start, ps.start_clearance_m) < ps.start_clearance_m:
+        return False
+    if ps.path_clearance_m is None:
+        return True
+    b = np.asarray(T_world_desired)[:3, 3]
+    n = max(2, int(math.ceil(np.linalg.norm(b - a) / 0.05)) + 1)
+    return all(space.clearance(a + s * (b - a)) >= ps.path_clearance_m for s in np.linspace(0, 1, n)[1:-1])
+
+
 def sample_poses(spec: CampaignSpec, space: _FreeSpace):
     """Desired poses and displacements, drawn as the module docstring says.
 
@@ -171,13 +191,6 @@ def sample_poses(spec: CampaignSpec, space: _FreeSpace):
         raise CampaignError(f"{spec.source}: field 'poses.height_m': {list(ps.height_m)} does not overlap any free box "
                             f"of scene {spec.scene!r} ({[[lo.tolist(), hi.tolist()] for lo, hi in space.boxes]})")
     weights = vols / vols.sum() if vols.sum() > 0 else np.full(len(vols), 1.0 / len(vols))
-
-    def path_ok(a, b):
-        if ps.path_clearance_m is None:
-            return True
-        n = max(2, int(math.ceil(np.linalg.norm(b - a) / 0.05)) + 1)
-        return all(space.clearance(a + s * (b - a)) >= ps.path_clearance_m for s in np.linspace(0, 1, n)[1:-1])
-
     out = []
     for p in range(spec.n_poses):
         for _ in range(ps.max_tries):
@@ -207,11 +220,7 @@ def sample_poses(spec: CampaignSpec, space: _FreeSpace):
             for _ in range(ps.max_tries):
                 t = rng.uniform(*d.t_range_m, size=3) * rng.choice([-1.0, 1.0], size=3)
                 r = rng.uniform(*d.r_range_deg, size=3) * rng.choice([-1.0, 1.0], size=3)
-                T_start = T_des @ pose_from_tu(t, r)
-                start = T_start[:3, 3]
-                if not space.inside(start) or space.rig_clearance(T_start, ps.start_clearance_m) < ps.start_clearance_m:
-                    continue
-                if not path_ok(start, T_des[:3, 3]):
+                if not start_ok(space, ps, T_des, t, r):
                     continue
                 disps.append(tuple(float(x) for x in (*t, *r)))
                 break

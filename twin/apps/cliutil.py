@@ -66,3 +66,25 @@ class MethodName(click.ParamType):
 
         return "[" + "|".join((*methods.names(), *self.extra)) + "]"
 
+
+
+class Values(click.Option):
+    """An option taking one or more values up to the next flag (``--edges 0 0.25 0.5``); its value is
+    them joined by spaces, split and converted by the command."""
+
+    def add_to_parser(self, parser, ctx):
+        made = super().add_to_parser(parser, ctx)
+        for name in self.opts:
+            opt = parser._long_opt.get(name) or parser._short_opt.get(name)
+            if opt is None:
+                continue
+            process = opt.process
+
+            def greedy(value, state, process=process):
+                values = [value]
+                while state.rargs and not state.rargs[0].startswith("-"):
+                    values.append(state.rargs.pop(0))
+                process(" ".join(values), state)
+
+            opt.process = greedy
+        return made

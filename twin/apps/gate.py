@@ -52,11 +52,12 @@ class Check:
 
 
 def outcome_class(outcome: str, converged: bool) -> str:
-    """A run's outcome class: 'converged' when the paper's CS criterion holds on its final pose,
-    'violation' when it hit a limit, else how it failed (local_minimum, max_iterations, ...)."""
-    if converged:
-        return "converged"
-    return outcome
+    """A run's outcome class, as the ensemble report's (:func:`twin.apps.ensemble_report.outcome_class`):
+    'violation' when a limit stopped it, else 'converged' when the paper's CS criterion holds on its
+    final pose, else how it stopped (local_minimum, max_iterations, degenerate)."""
+    from twin.apps.ensemble_report import outcome_class as row_class
+
+    return row_class({"outcome": outcome, "cs": converged})
 
 
 # ---------------------------------------------------------------------------------- replays

@@ -249,6 +249,11 @@ def read_campaign(out_dir) -> dict:
     out_dir = Path(out_dir)
     with CampaignStore.open_read(out_dir) as store:
         meta = store.meta()
+        if meta.get("kind") == "domain":
+            from twin.campaign_store import CampaignStoreError
+
+            raise CampaignStoreError(f"{out_dir / 'results.sqlite'}: not a campaign but a convergence domain: "
+                                     f"`twin domain` reports it ({out_dir / 'domain.md'})")
         if meta.get("kind", "campaign") != "campaign":
             from twin.campaign_store import CampaignStoreError
 

@@ -17,6 +17,7 @@ import yaml
 from click.testing import CliRunner
 
 from twin.apps import gate
+from twin.apps.table import campaign_checks
 from twin.cli import cli
 
 RUN = {
@@ -215,12 +216,12 @@ def test_campaign_gate_orderings():
     ref = {("dhpvs", "d1"): cell(90, 0.4), ("hpvs-c1", "d1"): cell(80, 0.6), ("hpvs-c2", "d1"): cell(70, 0.6)}
     twin = dict(ref)
     twin[("dhpvs", "d1")] = cell(80, 0.7)  # CS within 10 pp; TL now worse than both HPVS
-    checks = {c.name: c for c in gate.campaign_checks(twin, methods, ds, ref)}
+    checks = {c.name: c for c in campaign_checks(twin, methods, ds, ref)}
     assert checks["DHPVS d1 CS"].ok and checks["ordering CS d1"].ok  # 80 >= 80: a tie holds
     assert checks["ordering TL d1"].ok is False and "not better than" in checks["ordering TL d1"].detail
     assert checks["ordering TA d1"].ok is None  # the reference does not hold it (a tie at 1.0)
     twin[("hpvs-c2", "d1")] = {"cs_pct": None}  # no run of the cell done
-    checks = {c.name: c for c in gate.campaign_checks(twin, methods, ds, ref)}
+    checks = {c.name: c for c in campaign_checks(twin, methods, ds, ref)}
     assert checks["HPVS_c2 d1 CS"].ok is False and "no run" in checks["HPVS_c2 d1 CS"].detail
 
 

@@ -70,7 +70,7 @@ from typing import Callable
 
 import click
 
-from twin.apps.table import gate_options
+from twin.apps.table import TOLERANCE_PP, directory_checks, gate_options, load_campaign_expectation
 from twin.campaignfile import (POSE_SEED, CampaignError, CampaignSpec, config_hash,  # noqa: F401 - the campaign's
                                load_campaign, parse_campaign, run_spec)                # file, used with it
 from twin.campaign_store import campaign_run_id, sample_run_id
@@ -775,7 +775,7 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
         fail(f"{'--limit' if limit is not None else '--dry-run' if dry_run else '--expect'}: not with --ensemble")
     try:
         gate.check_flags(expect, tolerance_pp, "--tolerance-pp", junit)
-        reference = None if expect is None or dry_run else gate.load_campaign_expectation(expect)
+        reference = None if expect is None or dry_run else load_campaign_expectation(expect)
     except gate.GateError as exc:
         fail(str(exc))
     if ensemble_k is None and (seed or record):
@@ -812,8 +812,8 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
         code = exit_status(rep)
         if code is None and reference is not None:
             try:
-                code = gate.finish(gate.directory_checks(rep.out_dir, reference, gate.TOLERANCE_PP if tolerance_pp is None
-                                                         else tolerance_pp), junit, f"gate (--expect {expect})") or None
+                code = gate.finish(directory_checks(rep.out_dir, reference, TOLERANCE_PP if tolerance_pp is None
+                                                    else tolerance_pp), junit, f"gate (--expect {expect})") or None
             except input_errors() as exc:
                 fail(str(exc))
     if code:

@@ -6,21 +6,18 @@ compared. :func:`finish` prints one line per failed check and the tally, writes 
 (one ``testcase`` per check, ``failure`` with the reason) and gives the exit code: 1 when a check
 failed, 0 otherwise.
 
-Replays (``twin replay ... --expect paper|FILE``):
+Replays (``twin replay ... --expect paper|FILE``, :func:`replay_checks`):
     paper  the twin's outcome against the run file's ``paper:`` section
            (:func:`twin.apps.replay.agreement`); cells the paper does not report are not compared.
     FILE   a ``replay.json`` of an earlier ``twin replay``: the outcome class
            (:func:`outcome_class`) must be the same and, where both converged, the final
            translation error within ``tolerance_mm``.
-Campaigns (``twin campaign FILE --expect ...``, ``twin table DIR --expect ...``):
-    paper  the campaign file's ``paper:`` section (Table I); FILE: a ``table.csv`` of an earlier
-           ``twin table``. CS per cell within ``tolerance_pp`` percentage points, and every ordering
-           the reference holds (DHPVS better than both HPVS, :func:`twin.apps.table.ordering`) holds.
+Campaigns (``twin campaign FILE --expect ...``, ``twin table DIR --expect ...``): the checks are
+:func:`twin.apps.table.campaign_checks`, beside the table they check.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import xml.etree.ElementTree as ET
@@ -32,9 +29,8 @@ import click
 from twin.rundir import make_dir, write_text
 from twin.validate import InputError
 
-#: the default tolerances of the gates.
+#: the default tolerance of the replay gate on the final translation error (mm).
 TOLERANCE_MM = 1.0
-TOLERANCE_PP = 10.0
 
 
 class GateError(InputError):
@@ -52,12 +48,14 @@ class Check:
 
 
 def outcome_class(outcome: str, converged: bool) -> str:
-    """A run's outcome class, as the ensemble report's (:func:`twin.apps.ensemble_report.outcome_class`):
-    'violation' when a limit stopped it, else 'converged' when the paper's CS criterion holds on its
-    final pose, else how it stopped (local_minimum, max_iterations, degenerate)."""
-    from twin.apps.ensemble_report import outcome_class as row_class
-
-    return row_class({"outcome": outcome, "cs": converged})
+    """A run's outcome class, the ensemble report's classes: 'violation' when a limit stopped it,
+    else 'converged' when the paper's CS criterion holds on its final pose, else how it stopped
+    (local_minimum, max_iterations, degenerate; anything else, e.g. an error, as degenerate)."""
+    if outcome == "violation":
+        return "violation"
+    if converged:
+        return "converged"
+    return outcome if outcome in ("local_minimum", "max_iterations") else "degenerate"
 
 
 # ---------------------------------------------------------------------------------- replays
@@ -137,96 +135,6 @@ def replay_checks(rows, expect="paper", tolerance_mm: float = TOLERANCE_MM) -> l
         ran = {(r["experiment"], r["method"]) for r in rows}
         checks += [Check("replay", f"{e} {m}", None, "expected, but not replayed") for e, m in expect if (e, m) not in ran]
     return checks
-
-
-# ---------------------------------------------------------------------------------- campaigns
-def load_table_expectation(path) -> dict:
-    """{(method, difficulty): {cs_pct, tl_m, ta_m2, cn}} of an earlier ``twin table``'s table.csv."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise GateError(f"{path}: cannot read the expectation file ({exc.strerror or exc})") from None
-    reader = csv.DictReader(text.splitlines())
-    need = ("method", "difficulty", "cs_pct", "tl_m", "ta_m2", "cn_mean")
-    missing = [c for c in need if c not in (reader.fieldnames or ())]
-    if missing:
-        raise GateError(f"{path}: expected the table.csv of an earlier `twin table` (columns {', '.join(need)}), "
-                        f"missing {', '.join(missing)}")
-    out = {}
-    for i, r in enumerate(reader, start=2):
-        vals = {}
-        for col, key in (("cs_pct", "cs_pct"), ("tl_m", "tl_m"), ("ta_m2", "ta_m2"), ("cn_mean", "cn")):
-            if r[col] in ("", None):
-                continue
-            try:
-                vals[key] = float(r[col])
-            except ValueError:
-                raise GateError(f"{path}: line {i}: field '{col}': expected a number, got {r[col]!r:.40}") from None
-        out[(r["method"], r["difficulty"])] = vals
-    if not out:
-        raise GateError(f"{path}: no cells (expected the table.csv of an earlier `twin table`)")
-    return out
-
-
-def campaign_checks(values: dict, methods, difficulties, reference: dict, tolerance_pp: float = TOLERANCE_PP,
-                    suite: str = "campaign") -> list[Check]:
-    """CS per (method, difficulty) of ``reference`` within ``tolerance_pp`` of the twin's ``values``
-    (:func:`twin.apps.table.aggregate`, over all runs), and every ordering the reference holds."""
-    from twin.apps.table import LABELS, METRICS, ordering
-
-    checks = []
-    for (m, d), ref in reference.items():
-        if ref.get("cs_pct") is None:
-            continue
-        name = f"{LABELS.get(m, m)} {d} CS"
-        got = (values.get((m, d)) or {})
-        if got.get("cs_pct") is None:
-            checks.append(Check(suite, name, False, f"expected CS {ref['cs_pct']:g} %, but no run of the cell is done"))
-            continue
-        diff = got["cs_pct"] - ref["cs_pct"]
-        checks.append(Check(suite, name, abs(diff) <= tolerance_pp + 1e-9,
-                            f"CS {got['cs_pct']:.0f} % ({got['n_cs']}/{got['n']}), expected {ref['cs_pct']:g} % "
-                            f"(difference {diff:+.0f} pp, tolerance {tolerance_pp:g} pp)"))
-    ref_order = ordering(reference, methods, difficulties)
-    twin_order = ordering(values, methods, difficulties)
-    for key, lab, _, _ in METRICS:
-        for d in difficulties:
-            name = f"ordering {lab} {d}"
-            if ref_order[(key, d)] is not True:
-                checks.append(Check(suite, name, None, "the reference does not hold DHPVS better than both HPVS here"))
-            elif twin_order[(key, d)] is None:
-                checks.append(Check(suite, name, False, "DHPVS better than both HPVS expected, but a cell has no value"))
-            else:
-                ok = twin_order[(key, d)]
-                dv = values[("dhpvs", d)][key]
-                ov = ", ".join(f"{LABELS.get(m, m)} {values[(m, d)][key]:.3g}" for m in methods
-                               if m != "dhpvs" and (m, d) in values and m in LABELS)
-                checks.append(Check(suite, name, ok, f"DHPVS {dv:.3g} {'better than' if ok else 'not better than'} "
-                                                     f"both HPVS ({ov})"))
-    return checks
-
-
-def load_campaign_expectation(expect: str):
-    """``expect`` of a campaign gate, read before any run: 'paper', or a table.csv's values."""
-    return expect if expect == "paper" else load_table_expectation(expect)
-
-
-def directory_checks(out_dir, expect, tolerance_pp: float = TOLERANCE_PP) -> list[Check]:
-    """The campaign gate on a campaign directory's store: CS and orderings over all its done runs
-    against its campaign file's ``paper:`` section (``expect == 'paper'``) or a table.csv's values."""
-    from twin.apps.table import aggregate, read_campaign
-
-    c = read_campaign(out_dir)
-    if expect == "paper":
-        if not c["paper"]:
-            raise GateError(f"--expect paper: the campaign of {out_dir} has no paper: section to check against")
-        reference = c["paper"]
-    else:
-        reference = expect
-    values = aggregate(c["rows"], c["methods"], c["difficulties"])
-    return campaign_checks(values, c["methods"], c["difficulties"], reference, tolerance_pp,
-                           suite=str(c["cfg"].get("campaign", c["meta"].get("name", "campaign"))))
 
 
 # ---------------------------------------------------------------------------------- reporting

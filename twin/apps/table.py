@@ -25,6 +25,11 @@ straight line through its two ends is at most TL * (largest distance from the li
 than TL's squared: with TL in m, TA in dm^2 or in the caption's cm^2 -- the paper does not say
 which. The twin reports TL in m and TA in m^2 (:func:`twin.metrics.trajectory_area`) and shows the
 paper's numbers as printed: compare TL directly, TA only through the ordering of the methods.
+
+The gate (``--expect paper|FILE``, :func:`campaign_checks`, reported by :mod:`twin.apps.gate`):
+against the campaign file's ``paper:`` section or FILE, the table.csv of an earlier ``twin table``,
+CS of every (method, difficulty) cell the reference gives within ``--tolerance-pp`` percentage
+points, and every ordering the reference holds (DHPVS better than both HPVS, over all runs) holds.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from pathlib import Path
 
 import click
 
+from twin.apps import gate
 from twin.rundir import read_run, write_text
 
 LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS_c1", "hpvs-c2": "HPVS_c2"}
@@ -312,6 +318,96 @@ def build_table(out_dir, png: bool = True) -> str:
     return text
 
 
+# ---------------------------------------------------------------------------------- the gate
+#: the default CS tolerance of the campaign gate (percentage points).
+TOLERANCE_PP = 10.0
+
+
+def load_table_expectation(path) -> dict:
+    """{(method, difficulty): {cs_pct, tl_m, ta_m2, cn}} of an earlier ``twin table``'s table.csv."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise gate.GateError(f"{path}: cannot read the expectation file ({exc.strerror or exc})") from None
+    reader = csv.DictReader(text.splitlines())
+    need = ("method", "difficulty", "cs_pct", "tl_m", "ta_m2", "cn_mean")
+    missing = [c for c in need if c not in (reader.fieldnames or ())]
+    if missing:
+        raise gate.GateError(f"{path}: expected the table.csv of an earlier `twin table` (columns {', '.join(need)}), "
+                        f"missing {', '.join(missing)}")
+    out = {}
+    for i, r in enumerate(reader, start=2):
+        vals = {}
+        for col, key in (("cs_pct", "cs_pct"), ("tl_m", "tl_m"), ("ta_m2", "ta_m2"), ("cn_mean", "cn")):
+            if r[col] in ("", None):
+                continue
+            try:
+                vals[key] = float(r[col])
+            except ValueError:
+                raise gate.GateError(f"{path}: line {i}: field '{col}': expected a number, got {r[col]!r:.40}") from None
+        out[(r["method"], r["difficulty"])] = vals
+    if not out:
+        raise gate.GateError(f"{path}: no cells (expected the table.csv of an earlier `twin table`)")
+    return out
+
+
+def campaign_checks(values: dict, methods, difficulties, reference: dict, tolerance_pp: float = TOLERANCE_PP,
+                    suite: str = "campaign") -> list:
+    """CS per (method, difficulty) of ``reference`` within ``tolerance_pp`` of the twin's ``values``
+    (:func:`twin.apps.table.aggregate`, over all runs), and every ordering the reference holds."""
+    checks = []
+    for (m, d), ref in reference.items():
+        if ref.get("cs_pct") is None:
+            continue
+        name = f"{LABELS.get(m, m)} {d} CS"
+        got = (values.get((m, d)) or {})
+        if got.get("cs_pct") is None:
+            checks.append(gate.Check(suite, name, False, f"expected CS {ref['cs_pct']:g} %, but no run of the cell is done"))
+            continue
+        diff = got["cs_pct"] - ref["cs_pct"]
+        checks.append(gate.Check(suite, name, abs(diff) <= tolerance_pp + 1e-9,
+                            f"CS {got['cs_pct']:.0f} % ({got['n_cs']}/{got['n']}), expected {ref['cs_pct']:g} % "
+                            f"(difference {diff:+.0f} pp, tolerance {tolerance_pp:g} pp)"))
+    ref_order = ordering(reference, methods, difficulties)
+    twin_order = ordering(values, methods, difficulties)
+    for key, lab, _, _ in METRICS:
+        for d in difficulties:
+            name = f"ordering {lab} {d}"
+            if ref_order[(key, d)] is not True:
+                checks.append(gate.Check(suite, name, None, "the reference does not hold DHPVS better than both HPVS here"))
+            elif twin_order[(key, d)] is None:
+                checks.append(gate.Check(suite, name, False, "DHPVS better than both HPVS expected, but a cell has no value"))
+            else:
+                ok = twin_order[(key, d)]
+                dv = values[("dhpvs", d)][key]
+                ov = ", ".join(f"{LABELS.get(m, m)} {values[(m, d)][key]:.3g}" for m in methods
+                               if m != "dhpvs" and (m, d) in values and m in LABELS)
+                checks.append(gate.Check(suite, name, ok, f"DHPVS {dv:.3g} {'better than' if ok else 'not better than'} "
+                                                     f"both HPVS ({ov})"))
+    return checks
+
+
+def load_campaign_expectation(expect: str):
+    """``expect`` of a campaign gate, read before any run: 'paper', or a table.csv's values."""
+    return expect if expect == "paper" else load_table_expectation(expect)
+
+
+def directory_checks(out_dir, expect, tolerance_pp: float = TOLERANCE_PP) -> list:
+    """The campaign gate on a campaign directory's store: CS and orderings over all its done runs
+    against its campaign file's ``paper:`` section (``expect == 'paper'``) or a table.csv's values."""
+    c = read_campaign(out_dir)
+    if expect == "paper":
+        if not c["paper"]:
+            raise gate.GateError(f"--expect paper: the campaign of {out_dir} has no paper: section to check against")
+        reference = c["paper"]
+    else:
+        reference = expect
+    values = aggregate(c["rows"], c["methods"], c["difficulties"])
+    return campaign_checks(values, c["methods"], c["difficulties"], reference, tolerance_pp,
+                           suite=str(c["cfg"].get("campaign", c["meta"].get("name", "campaign"))))
+
+
 def gate_options(f):
     """The campaign gate's flags (``twin table``, ``twin campaign``; :mod:`twin.apps.gate`)."""
     from twin.apps.cliutil import Finite
@@ -334,19 +430,18 @@ def table(out_dir, no_png, expect, tolerance_pp, junit):
     """Aggregate DIR/results.sqlite into the paper's Table I (table.md, table.csv, table.png)."""
     import sys
 
-    from twin.apps import gate
     from twin.apps.cliutil import fail
     from twin.validate import InputError
 
     try:
         gate.check_flags(expect, tolerance_pp, "--tolerance-pp", junit)
-        reference = None if expect is None else gate.load_campaign_expectation(expect)
+        reference = None if expect is None else load_campaign_expectation(expect)
         text = build_table(out_dir, png=not no_png)
         click.echo(text)
         click.echo(f"wrote {Path(out_dir) / 'table.md'}, table.csv" + ("" if no_png else ", table.png"))
         if reference is not None:
-            code = gate.finish(gate.directory_checks(out_dir, reference, gate.TOLERANCE_PP if tolerance_pp is None
-                                                     else tolerance_pp), junit, f"gate (--expect {expect})")
+            code = gate.finish(directory_checks(out_dir, reference, TOLERANCE_PP if tolerance_pp is None
+                                                else tolerance_pp), junit, f"gate (--expect {expect})")
             if code:
                 sys.exit(code)
     except InputError as exc:

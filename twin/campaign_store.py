@@ -10,7 +10,9 @@ Tables:
         config_path, name, n_runs, run_order (JSON list of run ids), created_at, twin_version.
         kind          'campaign' (absent in older databases), 'replay-ensemble' or
                       'campaign-ensemble' (``--ensemble``; then ``ensemble``: K, seed, design,
-                      the unknowns per experiment).
+                      the unknowns per experiment), or 'domain' (``twin domain``; then
+                      ``domain``: methods, bin edges, starts per bin, seed; a run's difficulty
+                      is its bin).
         calibration_rounds  replay ensembles grown by ``twin calibrate --rounds``: per round its
                       number, first sample, size, parents and kernel (their runs follow the
                       design's in the run order).
@@ -70,8 +72,8 @@ DB_NAME = "results.sqlite"
 LOCK_NAME = ".campaign.lock"
 #: The store's format: 2 added violation_kind, sample, experiment and unknowns_json to runs.
 STORE_FORMAT = 2
-#: The kinds of store (meta ``kind``; absent: 'campaign').
-KINDS = ("campaign", "replay-ensemble", "campaign-ensemble")
+#: The kinds of store (meta ``kind``; absent: 'campaign'; 'domain': ``twin domain``).
+KINDS = ("campaign", "replay-ensemble", "campaign-ensemble", "domain")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -278,6 +280,17 @@ def replay_run_id(experiment: str, sample: int, method: str, round_no: int | Non
     return f"{experiment}-k{sample:03d}{'' if round_no is None else f'r{round_no}'}-{method}"
 
 
+def domain_bin(i: int, j: int) -> str:
+    """A convergence domain's bin name (its runs' difficulty): ``t<i+1>r<j+1>``, translation bin i,
+    rotation bin j (0-based)."""
+    return f"t{i + 1}r{j + 1}"
+
+
+def domain_run_id(bin_name: str, start: int, method: str) -> str:
+    """A convergence domain's run id: ``<bin>-n<start:03d>-<method>`` (start 1-based)."""
+    return f"{bin_name}-n{start:03d}-{method}"
+
+
 def _meta_error(path, fld, expected, got) -> CampaignStoreError:
     return CampaignStoreError(f"{path}: its meta table is not whole (field {fld!r}: expected {expected}, got "
                               f"{got!r:.60}); it is left as it is")
@@ -308,7 +321,14 @@ def run_index(meta: dict, path="results.sqlite") -> dict:
         raise _meta_error(path, "n_runs", f"the number of runs of run_order ({len(order)})", n)
     runs = []
     try:
-        if kind == "replay-ensemble":
+        if kind == "domain":  # bin-major, then start (round the desired poses), then method
+            dom = _need(path, meta, "domain", dict, "the domain's bins")
+            n_poses = int(cfg["n_poses"])
+            bins = [domain_bin(i, j) for i in range(len(dom["translation_m"]) - 1)
+                    for j in range(len(dom["rotation_deg"]) - 1)]
+            runs = [(domain_run_id(b, k, m), (k - 1) % n_poses + 1, b, m, None, None) for b in bins
+                    for k in range(1, int(dom["per_bin"]) + 1) for m in dom["methods"]]
+        elif kind == "replay-ensemble":
             ens = _need(path, meta, "ensemble", dict, "the ensemble's design")
             exps = [(e["experiment"], list(e["methods"])) for e in ens["experiments"]]
             for k in range(1, int(ens["k"]) + 1):
@@ -326,7 +346,7 @@ def run_index(meta: dict, path="results.sqlite") -> dict:
                 ens = _need(path, meta, "ensemble", dict, "the ensemble's design")
                 runs = [(sample_run_id(k, r[0]), *r[1:], k, None) for k in range(1, int(ens["k"]) + 1) for r in one]
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise _meta_error(path, "config_json" if kind != "replay-ensemble" else "ensemble",
+        raise _meta_error(path, {"replay-ensemble": "ensemble", "domain": "domain"}.get(kind, "config_json"),
                           "the configuration its runs were expanded from", f"{type(exc).__name__}: {exc}") from None
     if [r[0] for r in runs] != order:
         raise _meta_error(path, "run_order", f"the {len(runs)} runs its configuration expands into", order[:3])

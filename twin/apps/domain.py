@@ -33,6 +33,7 @@ from pathlib import Path
 import click
 
 from twin.apps.campaign import CampaignRun, exit_status, free_space, report_line, run_runs, sample_poses, start_ok
+from twin.campaign_store import domain_bin, domain_run_id
 from twin.campaignfile import CampaignError, CampaignSpec, config_hash, load_campaign, run_spec
 from twin.rundir import write_text
 
@@ -55,10 +56,6 @@ def check_edges(edges, flag: str, hi: float) -> tuple[float, ...]:
     if not all(math.isfinite(x) and 0 <= x <= hi for x in e) or any(b <= a for a, b in zip(e, e[1:])):
         raise CampaignError(f"{flag}: expected increasing bin edges in [0, {hi:g}], got {' '.join(f'{x:g}' for x in e)}")
     return e
-
-
-def bin_name(i: int, j: int) -> str:
-    return f"t{i + 1}r{j + 1}"
 
 
 def _unit(rng):
@@ -93,7 +90,7 @@ def draw_starts(spec: CampaignSpec, space, desired, t_edges, r_edges, per_bin: i
                         break
                 else:
                     raise CampaignError(
-                        f"{spec.source}: bin {bin_name(i, j)} (‖Δt‖ in [{t_lo:g}, {t_hi:g}) m, ‖θu‖ in [{r_lo:g}, "
+                        f"{spec.source}: bin {domain_bin(i, j)} (‖Δt‖ in [{t_lo:g}, {t_hi:g}) m, ‖θu‖ in [{r_lo:g}, "
                         f"{r_hi:g}) deg): no start for desired pose {p + 1} satisfying field 'poses' "
                         f"(start_clearance_m {ps.start_clearance_m} m) in {ps.max_tries} tries")
                 out.append((i, j, k, p, tuple(float(x) for x in (*t, *r))))
@@ -119,10 +116,10 @@ def expand_domain(spec: CampaignSpec, methods, t_edges, r_edges, per_bin: int, s
             space.close()
     runs = []
     for i, j, k, p, disp in starts:
-        b = bin_name(i, j)
+        b = domain_bin(i, j)
         rs = run_spec(spec, desired[p], disp, f"{b}-n{k + 1:03d}", width)
         for m in methods:
-            runs.append(CampaignRun(len(runs), f"{b}-n{k + 1:03d}-{m}", p + 1, b, m, rs))
+            runs.append(CampaignRun(len(runs), domain_run_id(b, k + 1, m), p + 1, b, m, rs))
     return runs
 
 
@@ -176,9 +173,9 @@ def domain_cells(rows, dom: dict) -> list[dict]:
     for m in dom["methods"]:
         for i in range(len(t) - 1):
             for j in range(len(r) - 1):
-                n, k = count.get((m, bin_name(i, j)), (0, 0))
+                n, k = count.get((m, domain_bin(i, j)), (0, 0))
                 lo, hi = wilson(k, n)
-                cells.append({"method": m, "bin": bin_name(i, j), "t_lo_m": t[i], "t_hi_m": t[i + 1],
+                cells.append({"method": m, "bin": domain_bin(i, j), "t_lo_m": t[i], "t_hi_m": t[i + 1],
                               "r_lo_deg": r[j], "r_hi_deg": r[j + 1], "n": n, "n_converged": k,
                               "rate": k / n if n else None, "ci_lo": lo if n else None, "ci_hi": hi if n else None})
     return cells
@@ -213,7 +210,7 @@ def _markdown(cells, dom, meta, n_done, n_errors) -> str:
         for i, (a, b) in enumerate(zip(t, t[1:])):
             row = []
             for j in range(len(r) - 1):
-                c = next(c for c in cells if c["method"] == m and c["bin"] == bin_name(i, j))
+                c = next(c for c in cells if c["method"] == m and c["bin"] == domain_bin(i, j))
                 row.append("–" if not c["n"] else
                            f"{c['rate']:.2f} [{c['ci_lo']:.2f}, {c['ci_hi']:.2f}] ({c['n_converged']}/{c['n']})")
             lines.append(f"| [{a:g}, {b:g}) | " + " | ".join(row) + " |")

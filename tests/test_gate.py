@@ -136,6 +136,9 @@ def test_replay_gate_final_error_tolerance(replayed):
     expect[("exp9", "dhpvs")] = dict(rows[0], experiment="exp9")
     checks = gate.replay_checks(rows, expect)
     assert [(c.name, c.ok) for c in checks] == [("ana dhpvs", False), ("ana hpvs-c1", None), ("exp9 dhpvs", None)]
+    stopped = [dict(rows[0], outcome="interrupted", converged=False, **{"class": "degenerate"})]
+    assert [(c.ok, c.detail) for c in gate.replay_checks(stopped, expect)][0] == (
+        None, "interrupted before it ended: not compared")
 
 
 def test_replay_gate_bad_input_is_one_line_and_runs_nothing(replayed, tmp_path):

@@ -113,7 +113,9 @@ def replay_checks(rows, expect="paper", tolerance_mm: float = TOLERANCE_MM) -> l
     checks = []
     for r in rows:
         name = f"{r['experiment']} {r['method']}"
-        if expect == "paper":
+        if r.get("outcome") == "interrupted":
+            ok, detail = None, "interrupted before it ended: not compared"
+        elif expect == "paper":
             ok = {"agree": True, "disagree": False}.get(r["agreement"])
             detail = (f"paper {r['paper']}, twin {_twin_words(r)}" if ok is not None
                       else "the paper does not report this cell")

@@ -2,8 +2,9 @@
 
 Every flag is checked here, at the edge (types with ranges; numbers finite); run files and the
 other inputs are checked by their loaders. Exit codes: 0 whenever a run executed, whatever its
-outcome (with a gate, ``--expect``: 0 when every cell agrees, 1 when one differs); 2 with a one-line reason for bad input (a malformed file names the file and the field; a
-flag names the flag); 130 / 143 when interrupted by SIGINT / SIGTERM.
+outcome (with a gate, ``--expect``: 0 when every cell agrees, 1 when one differs); 2 with a
+one-line reason for bad input (a malformed file names the file and the field; a flag names the
+flag); 130 / 143 when interrupted by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations

@@ -199,7 +199,8 @@ def _markdown(cells, dom, meta, n_done, n_errors) -> str:
     lines = [f"# Convergence domain: {meta.get('name')}", "",
              f"{n_done} of {meta.get('n_runs')} runs done" + (f", {n_errors} raised (not counted)" if n_errors else "")
              + f". Scene {cfg.get('scene', {}).get('name')} ({cfg.get('n_poses')} desired poses of the campaign, "
-               f"seed {cfg.get('seed')}); {dom['per_bin']} starts per bin, start seed {dom['seed']}; "
+               f"seed {cfg.get('seed')}); {dom['per_bin']} start{'s' if dom['per_bin'] != 1 else ''} per bin, start seed "
+               f"{dom['seed']}; "
                f"‖Δt‖ and ‖θu‖ uniform in each bin, directions uniform.", "",
              "Rate: share of a bin's runs meeting the paper's CS criterion (final error < 1 cm and < 1°), "
              "k/n and the 95 % Wilson interval.", ""]

@@ -10,8 +10,8 @@ Replays (``twin replay ... --expect paper|FILE``, :func:`replay_checks`):
     paper  the twin's outcome against the run file's ``paper:`` section
            (:func:`twin.apps.replay.agreement`); cells the paper does not report are not compared.
     FILE   a ``replay.json`` of an earlier ``twin replay``: the outcome class
-           (:func:`outcome_class`) must be the same and, where both converged, the final
-           translation error within ``tolerance_mm``.
+           (:func:`twin.records.outcome_class`) must be the same and, where both converged,
+           the final translation error within ``tolerance_mm``.
 Campaigns (``twin campaign FILE --expect ...``, ``twin table DIR --expect ...``): the checks are
 :func:`twin.apps.table.campaign_checks`, beside the table they check.
 """
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import click
 
+from twin.records import outcome_class
 from twin.rundir import make_dir, write_text
 from twin.validate import InputError
 
@@ -45,17 +46,6 @@ class Check:
     name: str
     ok: bool | None
     detail: str
-
-
-def outcome_class(outcome: str, converged: bool) -> str:
-    """A run's outcome class, the ensemble report's classes: 'violation' when a limit stopped it,
-    else 'converged' when the paper's CS criterion holds on its final pose, else how it stopped
-    (local_minimum, max_iterations, degenerate; anything else, e.g. an error, as degenerate)."""
-    if outcome == "violation":
-        return "violation"
-    if converged:
-        return "converged"
-    return outcome if outcome in ("local_minimum", "max_iterations") else "degenerate"
 
 
 # ---------------------------------------------------------------------------------- replays

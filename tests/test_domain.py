@@ -72,6 +72,7 @@ def test_bad_bins_are_one_line(config, tmp_path):
         (("--translation-m", "0.5", "--rotation-deg", "0", "5"), "--translation-m: expected at least two bin edges"),
         (("--translation-m", "0", "0.5", "0.2", "--rotation-deg", "0", "5"), "--translation-m: expected increasing"),
         (("--translation-m", "0", "x", "--rotation-deg", "0", "5"), "--translation-m: expected numbers"),
+        (("--translation-m", "-0.5", "0.5", "--rotation-deg", "0", "5"), "--translation-m: expected increasing bin edges in [0, 10]"),
         (("--translation-m", "0", "0.5", "--rotation-deg", "0", "200"), "--rotation-deg: expected increasing bin edges in [0, 180]"),
     ]:
         res = CliRunner().invoke(cli, ["domain", str(config), "--method", "dhpvs", "--per-bin", "1", "--out",

@@ -161,6 +161,10 @@ CLI_BASE = {
                      {"--samples": 1, "--seed": 1, "--tube": 1, "--tube-deg": 1}),
     "campaign": (["campaign", str(ROOT / "runs" / "sim" / "table1-small.yaml"), "--dry-run"],
                  {"--workers": 1, "--width": 1, "--limit": 1}),
+    "domain": (["domain", str(ROOT / "runs" / "sim" / "table1-small.yaml"), "--method", "dhpvs", "--translation-m",
+                "0", "0.1", "--rotation-deg", "0", "1", "--per-bin", "1"],
+               {"--per-bin": 1, "--workers": 1, "--width": 1, "--seed": 1, "--translation-m": 2, "--rotation-deg": 2,
+                "--method": 1}),
 }
 CLI_POISON = [("nan", True), ("inf", True), ("-inf", True), ("1e300", True), ("-5", False), ("0", False),
               ("bogus", True), ("", True), ("1e9", True), ("20000", False), ("2", False), ("0.5", False), ("-0.1", False)]

@@ -69,8 +69,8 @@ class MethodName(click.ParamType):
 
 
 class Values(click.Option):
-    """An option taking one or more values up to the next flag (``--edges 0 0.25 0.5``); its value is
-    them joined by spaces, split and converted by the command."""
+    """An option taking one or more values up to the next long flag (``--edges 0 0.25 0.5``); its
+    value is them joined by spaces, split and converted by the command."""
 
     def add_to_parser(self, parser, ctx):
         made = super().add_to_parser(parser, ctx)
@@ -82,7 +82,7 @@ class Values(click.Option):
 
             def greedy(value, state, process=process):
                 values = [value]
-                while state.rargs and not state.rargs[0].startswith("-"):
+                while state.rargs and not state.rargs[0].startswith("--"):  # negative numbers are values
                     values.append(state.rargs.pop(0))
                 process(" ".join(values), state)
 

@@ -3,7 +3,8 @@
 The package is built in floors; a module imports only from its own floor or the floors below
 (``tests/test_layers.py`` walks every import and fails on an upward one or on a circle):
 
-    base   geometry, camera, timing, validate, yamlio, fmt, records, rundir   (numpy, scipy, OpenCV, YAML)
+    base   geometry, camera, timing, validate, yamlio, fmt, records, rundir,   (numpy, scipy, OpenCV, YAML)
+           resources, threads
     core   calib, photometric, control, realism, metrics, analytic, methods   (no PyBullet)
     world  twin.world.*: the PyBullet client, scenes, robot, renderers
     plants plants, safety                                                     (no PyBullet)
@@ -23,7 +24,7 @@ __version__ = "0.1.0"
 #: The floors, lowest first: (name, module prefixes). A module's floor is that of its longest prefix.
 LAYERS = (
     ("base", ("twin.geometry", "twin.camera", "twin.timing", "twin.validate", "twin.yamlio", "twin.fmt",
-              "twin.records", "twin.rundir")),
+              "twin.records", "twin.rundir", "twin.resources", "twin.threads")),
     ("core", ("twin.calib", "twin.photometric", "twin.control", "twin.realism", "twin.metrics", "twin.analytic",
               "twin.methods")),
     ("world", ("twin.world",)),

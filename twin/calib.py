@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from twin.camera import UnifiedCamera
 from twin.geometry import invert, make_pose, twist_transform
+from twin.resources import locate, shipped_dir
 from twin.validate import FieldError, InputError, choice, keys, located, number, sequence, text, vector
 from twin.yamlio import read_yaml
 
@@ -73,7 +74,7 @@ def default_calib_path() -> Path:
     env = os.environ.get("TWIN_CALIB")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "calib" / "insta360_one_x2.yaml"
+    return shipped_dir("calib") / "insta360_one_x2.yaml"
 
 
 def _parse_camera(field, d) -> UnifiedCamera:
@@ -122,7 +123,7 @@ def load_rig(path=None, width=None) -> DHRig:
     Raises:
         CalibrationError: naming the file and the field.
     """
-    path = Path(path) if path is not None else default_calib_path()
+    path = locate(path) if path is not None else default_calib_path()
     doc = read_yaml(path, "calibration file", CalibrationError)
     try:
         keys(doc, "", ("format", "lenses"), ("name", "rig_frame"))

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.photometric import METHODS
+from twin.resources import locate
 from twin.runfile import (SCENES, RunFileError, RunSpec, input_digests, parse_method_options, parse_methods,
                           parse_run)
 from twin.uncertainty import Prior, Unknown, Unknowns, parse_unknowns
@@ -227,7 +228,7 @@ def _unknowns(doc, check: RunSpec, path) -> Unknowns:
 
 def load_campaign(path) -> CampaignSpec:
     """Read and validate a campaign file."""
-    path = Path(path)
+    path = locate(path)
     return parse_campaign(read_yaml(path, "campaign file", CampaignError), path)
 
 

@@ -8,12 +8,9 @@ flag names the flag); 130 / 143 when interrupted by SIGINT / SIGTERM.
 
 from __future__ import annotations
 
-import os
 import sys
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BLAS threads starve the renderer on 2 cores
-
-import click  # noqa: E402
+import click
 
 #: verb -> "module:attribute" of a click command, imported only when used.
 LAZY = {

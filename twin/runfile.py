@@ -20,6 +20,7 @@ import numpy as np
 from twin.control import ControlConfig
 from twin.photometric import METHODS, FeatureConfig
 from twin.realism import SensorConfig
+from twin.resources import locate, shipped_dir
 from twin.safety import SafetyConfig
 from twin.servo import MAX_ITERATIONS, LoopConfig
 from twin.uncertainty import Unknowns, parse_unknowns
@@ -553,7 +554,7 @@ def parse_cell(ref, path, spec: RunSpec, own: Unknowns) -> CellSpec:
 
 def load_run(path) -> RunSpec:
     """Read and validate a run file."""
-    path = Path(path)
+    path = locate(path)
     return parse_run(read_yaml(path, "run file", RunFileError), path)
 
 
@@ -562,7 +563,7 @@ def runs_dir() -> Path:
     import os
 
     env = os.environ.get("TWIN_RUNS_DIR")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "runs"
+    return Path(env) if env else shipped_dir("runs")
 
 
 __all__ = ["RunSpec", "CellSpec", "parse_cell", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.rundir import make_dir, write_text
+from twin.threads import one_blas_thread
 from twin.timing import median_ms
 
 
@@ -394,13 +395,14 @@ def run_bench(sections, out_path: Path, quick: bool = False, renderers=None) -> 
         renderers = ("tiny", "gl") if gl_available() else ("tiny",)
     results = {
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                    "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")},
+                    "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"), "blas_threads": 1},
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    for name in sections:
-        fn = SECTIONS[name]
-        kw = {"renderers": tuple(renderers)} if name in ("render", "replay") else {}
-        results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5), **kw) if quick else fn(**kw)
+    with one_blas_thread():     # as in a run (twin.apps.run.execute), for every section
+        for name in sections:
+            fn = SECTIONS[name]
+            kw = {"renderers": tuple(renderers)} if name in ("render", "replay") else {}
+            results[name] = fn(n={"replay": 30, "arm": 20}.get(name, 5), **kw) if quick else fn(**kw)
     make_dir(out_path.parent)
     write_text(out_path, json.dumps(results, indent=2))
     return results

@@ -3,7 +3,7 @@
 A campaign file (YAML; ``runs/sim/table1.yaml`` is the commented example of every field) is
 validated (errors name the file and the field), then expanded deterministically into a fixed,
 ordered list of runs. The runs go to a local process pool (``concurrent.futures``, spawn context,
-``OPENBLAS_NUM_THREADS=1`` in every worker) or to a Ray cluster (``--ray``; the same task function);
+one BLAS thread in every worker) or to a Ray cluster (``--ray``; the same task function);
 each task is :func:`twin.apps.run.execute` into ``DIR/runs/<run_id>/`` without a recording, and
 returns its summary. Only this parent process writes ``DIR/results.sqlite``
 (:mod:`twin.campaign_store`), one transaction per finished run. SIGINT / SIGTERM: no new run is
@@ -75,6 +75,7 @@ from twin.campaignfile import (POSE_SEED, CampaignError, CampaignSpec, config_ha
 from twin.campaign_store import campaign_run_id, sample_run_id
 from twin.records import RunSummary
 from twin.runfile import RunFileError, RunSpec
+from twin.threads import one_blas_thread
 from twin.uncertainty import DESIGN_VERSION
 
 
@@ -259,7 +260,7 @@ def _watch_parent(ppid: int) -> None:
 def _worker_init(stop_event, ppid: int) -> None:
     """Pool worker set-up: one BLAS thread, SIGINT left to the parent, SIGTERM or the parent's stop
     event ends the current run at its next iteration (outcome 'interrupted', never recorded)."""
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    one_blas_thread()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from twin.servo import StopFlag
 
@@ -278,7 +279,6 @@ def _worker_init(stop_event, ppid: int) -> None:
 def run_task(run_id: str, spec: RunSpec, method: str, out_dir: str, record: bool = False) -> RunSummary:
     """One campaign run in a worker (pool or Ray): :func:`twin.apps.run.execute`, without a
     recording unless ``record``."""
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
     from twin.apps.run import execute
 
     return execute(spec, method, Path(out_dir), record=record, stop=_WORKER_STOP, progress=False)
@@ -343,7 +343,6 @@ class _PoolBackend:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        os.environ["OPENBLAS_NUM_THREADS"] = "1"  # inherited by the spawned workers before numpy loads
         ctx = mp.get_context("spawn")
         self.event = ctx.Event()
         self.workers = workers

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from twin.records import OUTCOME_GROUP, PAPER_OUTCOME_GROUP, PoseError, RunSummary, outcome_class
+from twin.resources import locate
 from twin.rundir import make_dir, write_text
 from twin.runfile import RunFileError, load_run, parse_run, runs_dir
 from twin.servo import StopFlag, stop_on_signals
@@ -27,7 +28,7 @@ def resolve_runs(which: str) -> list[Path]:
         if not 1 <= int(which) <= 6:
             raise RunFileError(f"experiment: expected 1..6, a list of them (1,5,6), 'all' or a run-file path, got {which!r}")
         return [real / f"exp{int(which)}.yaml"]
-    p = Path(which)
+    p = locate(which)
     if not p.exists():
         raise RunFileError(f"{which}: no such run file (expected 1..6, 'all' or a run-file path)")
     return [p]

@@ -21,6 +21,7 @@ from twin.servo import StopFlag, run_loop
 from twin.validate import InputError
 from twin.sinks.progress import ProgressSink
 from twin.sinks.summary import SummarySink
+from twin.threads import one_blas_thread
 
 
 def executed_doc(spec: RunSpec) -> dict:
@@ -74,7 +75,13 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
 
     ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
     process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`). ``sinks``:
-    more sinks (:class:`twin.sinks.Sink`), called after the summary's and the recording's."""
+    more sinks (:class:`twin.sinks.Sink`), called after the summary's and the recording's. BLAS runs on
+    one thread meanwhile (:func:`twin.threads.one_blas_thread`)."""
+    with one_blas_thread():
+        return _execute(spec, method, out_dir, record, stop, progress, render_workers, sinks)
+
+
+def _execute(spec, method, out_dir, record, stop, progress, render_workers, sinks) -> RunSummary:
     fresh = not Path(out_dir).exists()
     out_dir = make_dir(out_dir)
     m = methods.get(method)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.records import LensImage
+from twin.threads import one_blas_thread
 from twin.world.client import connect_direct, disconnect
 from twin.world.settings import LightSettings, RenderSettings
 
@@ -149,6 +150,7 @@ def render_worker(conn, spec: dict) -> None:  # pragma: no cover - runs in a chi
         import cv2
 
         cv2.setNumThreads(1)
+        one_blas_thread()
         os.environ.setdefault("LP_NUM_THREADS", "1")  # renderer 'gl' on llvmpipe: one thread per worker
         name, seed, overrides = spec["scene"]
         world = open_world(name, seed, overrides=overrides, robot=spec["robot"], cameras=[spec["camera"]],
@@ -234,7 +236,6 @@ class ParallelDHRenderer:
         self._robot_obj = robot if (robot is not None and robot is not False and robot is not True) else None
         with_robot = bool(robot)
         worker = render_worker if worker is None else worker
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         ctx = mp.get_context("spawn")
         self._procs, self._conns = [], []
         self.masks = []

@@ -27,7 +27,6 @@ PyBullet details handled here:
 
 from __future__ import annotations
 
-import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,39 +37,14 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from twin.geometry import invert, make_pose, pose_from_quat
+from twin.resources import URDF_RELATIVE, locate, robots_dir
 from twin.world.catalog import ARM_FINISHES
 
 ARM_JOINT_NAMES = ("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")
 FLANGE_LINK = "link_6"
 LENS_LINKS = {"c1": "lens_c1", "c2": "lens_c2"}
-URDF_RELATIVE = Path("a0509") / "a0509.urdf"
 CONFIGURATIONS_RELATIVE = Path("a0509") / "configurations.yaml"
 BASE_LINK = "base_link"
-
-
-def robots_dir() -> Path:
-    """The directory holding ``a0509/a0509.urdf``.
-
-    Resolution order: the environment variable ``TWIN_ROBOTS_DIR``; else ``robots/`` next to the
-    ``twin`` package (a source checkout or an editable install).
-
-    Raises:
-        FileNotFoundError: naming every path that was tried.
-    """
-    tried = []
-    env = os.environ.get("TWIN_ROBOTS_DIR")
-    if env:
-        cand = Path(env).expanduser()
-        if (cand / URDF_RELATIVE).is_file():
-            return cand
-        tried.append(f"{cand / URDF_RELATIVE} (from TWIN_ROBOTS_DIR)")
-    cand = Path(__file__).resolve().parent.parent.parent / "robots"
-    if (cand / URDF_RELATIVE).is_file():
-        return cand
-    tried.append(str(cand / URDF_RELATIVE))
-    raise FileNotFoundError(
-        "A0509 URDF not found; tried: " + "; ".join(tried)
-        + ". Set TWIN_ROBOTS_DIR to the directory that holds a0509/a0509.urdf.")
 
 
 def urdf_with_finish(urdf_path, finish: str = "white") -> Path:
@@ -200,7 +174,7 @@ class A0509:
             FileNotFoundError: the URDF cannot be found.
             ValueError: an unknown finish, or a URDF without its colours.
         """
-        path = Path(urdf_path) if urdf_path is not None else robots_dir() / URDF_RELATIVE
+        path = locate(urdf_path) if urdf_path is not None else robots_dir() / URDF_RELATIVE
         if not path.is_file():
             raise FileNotFoundError(f"A0509 URDF not found: {path}")
         painted = urdf_with_finish(path, finish)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +14,7 @@ import numpy as np
 
 from twin.fmt import margin_mm, mm, num, sig
 from twin.metrics import max_deviation, trajectory_length
+from twin.resources import URDF_RELATIVE, robots_dir
 from twin.rundir import RunDir
 
 METHOD_ORDER = ("dhpvs", "hpvs-c1", "hpvs-c2")
@@ -71,17 +71,6 @@ def violation_facts(v: dict) -> dict:
     return out
 
 
-def _robots_urdf() -> Path:
-    """robots/a0509/a0509.urdf as twin.world.robot.robots_dir finds it (TWIN_ROBOTS_DIR, then the
-    checkout), without importing PyBullet."""
-    env = os.environ.get("TWIN_ROBOTS_DIR")
-    if env and (Path(env).expanduser() / "a0509" / "a0509.urdf").is_file():
-        return Path(env).expanduser() / "a0509" / "a0509.urdf"
-    import twin
-
-    return Path(twin.__file__).resolve().parent.parent / "robots" / "a0509" / "a0509.urdf"
-
-
 def urdf_joint_limits(urdf=None, names=("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6")):
     """Lower and upper position limits (rad) of the named joints, parsed from the URDF.
 
@@ -91,7 +80,7 @@ def urdf_joint_limits(urdf=None, names=("joint_1", "joint_2", "joint_3", "joint_
     Raises:
         FileNotFoundError, ET.ParseError, KeyError: no URDF, unreadable, or a joint without limits.
     """
-    path = Path(urdf) if urdf is not None else _robots_urdf()
+    path = Path(urdf) if urdf is not None else robots_dir() / URDF_RELATIVE
     root = ET.parse(path).getroot()
     lim = {}
     for j in root.iter("joint"):

@@ -183,7 +183,8 @@ def test_a_run_uses_one_blas_thread_and_restores_the_caller_s(tmp_path):
     out = subprocess.run([sys.executable, "-c", THREADS_PROBE], cwd=tmp_path, check=True, capture_output=True,
                          text=True, env=env)
     got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got == {"before": [2], "during": [1], "after": [2]}
+    # every BLAS at one thread during the run; the caller's 2 (a single-threaded build stays at 1) after it
+    assert 2 in got["before"] and got["during"] == [1] and got["after"] == got["before"], got
 
 
 def _worker_blas_threads():

@@ -11,8 +11,9 @@ from pathlib import Path
 from setuptools import find_namespace_packages, setup
 
 SHIPPED = ("robots", "calib", "runs")
-#: Files of the data trees: URDF and meshes, YAML, the vendor's licence and READMEs.
-DATA = ("*.urdf", "*.yaml", "*.stl", "*.STL", "*.obj", "*.mtl", "*.dae", "*.png", "*.md", "LICENSE*", "*.txt")
+#: Files of the data trees: URDF and meshes, YAML, the vendor's licence, READMEs and the mesh script.
+DATA = ("*.urdf", "*.yaml", "*.stl", "*.STL", "*.obj", "*.mtl", "*.dae", "*.png", "*.jpg", "*.md", "LICENSE*",
+        "*.txt", "*.py")
 
 
 def shipped_packages():

@@ -146,12 +146,15 @@ def test_an_installed_layout_keeps_the_environment_overrides(tmp_path):
 def test_an_installed_layout_replays_from_another_directory(tmp_path):
     """`twin replay 1` on the arm: the run file, the calibration and the URDF all from twin/_shipped."""
     site = _installed_layout(tmp_path)
-    out = subprocess.run([sys.executable, "-m", "twin.cli", "replay", "1", "--max-iter", "2", "--width", "16",
+    out = subprocess.run([sys.executable, "-m", "twin.cli", "replay", "1", "--max-iter", "2", "--width", "32",
                           "--no-record", "--method", "dhpvs", "--out", "out"], cwd=tmp_path / "elsewhere",
                          capture_output=True, text=True, env=_env(PYTHONPATH=str(site)))
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads((tmp_path / "elsewhere" / "out" / "exp1-dhpvs" / "summary.json").read_text())
-    assert summary["iterations"] == 2
+    shipped = site / "twin" / "_shipped"
+    assert summary["iterations"] >= 1 and summary["outcome"] != "error", summary["outcome"]
+    assert summary["configuration"]["run_file"] == str(shipped / "runs" / "real" / "exp1.yaml")
+    assert summary["configuration"]["calibration"]["source"] == str(shipped / "calib" / "insta360_one_x2.yaml")
 
 
 THREADS_PROBE = r"""

@@ -98,12 +98,14 @@ INSTALLED_PROBE = r"""
 import json, os
 from twin import resources
 from twin.calib import default_calib_path, load_rig
-from twin.runfile import load_run, runs_dir
+from twin.runfile import input_digests, load_run, runs_dir
 spec = load_run("runs/real/exp1.yaml")
+same_calib = input_digests("calib/insta360_one_x2.yaml", "lab", True)["calib"] == input_digests(None, "lab", True)["calib"]
 print(json.dumps({"source_root": str(resources.source_root()),
                   "dirs": {n: str(resources.shipped_dir(n)) for n in resources.SHIPPED},
                   "robots": str(resources.robots_dir()), "runs": str(runs_dir()), "calib": str(default_calib_path()),
-                  "run_source": spec.source, "rig": len(load_rig("calib/insta360_one_x2.yaml").cameras)}))
+                  "run_source": spec.source, "rig": len(load_rig("calib/insta360_one_x2.yaml").cameras),
+                  "same_calib": same_calib}))
 """
 
 
@@ -128,6 +130,7 @@ def test_an_installed_layout_reads_its_own_copy(tmp_path):
     assert got["robots"] == str(shipped / "robots") and got["runs"] == str(shipped / "runs")
     assert got["calib"] == str(shipped / "calib" / "insta360_one_x2.yaml")
     assert got["run_source"] == str(shipped / "runs" / "real" / "exp1.yaml") and got["rig"] == 2
+    assert got["same_calib"]          # a run file's camera.calib: calib/... digests the file it reads
 
 
 def test_an_installed_layout_keeps_the_environment_overrides(tmp_path):

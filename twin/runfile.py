@@ -414,7 +414,7 @@ def input_digests(calib: str | None, scene: str, arm: bool) -> dict:
     import os
 
     env = calib is None and os.environ.get("TWIN_CALIB")
-    out = {"calib": file_digest(Path(calib) if calib is not None else default_calib_path(),
+    out = {"calib": file_digest(locate(calib) if calib is not None else default_calib_path(),
                                 "calibration file" + (" (TWIN_CALIB)" if env else ""), CalibrationError)}
     if scene != ANALYTIC:
         out.update({f"scene/{p.name}": file_digest(p, "scene file", SceneError) for p in scene_files(scene)})

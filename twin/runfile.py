@@ -20,6 +20,7 @@ import numpy as np
 from twin.control import ControlConfig
 from twin.photometric import METHODS, FeatureConfig
 from twin.realism import SensorConfig
+from twin.resources import locate, shipped_dir
 from twin.safety import SafetyConfig
 from twin.servo import MAX_ITERATIONS, LoopConfig
 from twin.uncertainty import Unknowns, parse_unknowns
@@ -413,7 +414,7 @@ def input_digests(calib: str | None, scene: str, arm: bool) -> dict:
     import os
 
     env = calib is None and os.environ.get("TWIN_CALIB")
-    out = {"calib": file_digest(Path(calib) if calib is not None else default_calib_path(),
+    out = {"calib": file_digest(locate(calib) if calib is not None else default_calib_path(),
                                 "calibration file" + (" (TWIN_CALIB)" if env else ""), CalibrationError)}
     if scene != ANALYTIC:
         out.update({f"scene/{p.name}": file_digest(p, "scene file", SceneError) for p in scene_files(scene)})
@@ -553,7 +554,7 @@ def parse_cell(ref, path, spec: RunSpec, own: Unknowns) -> CellSpec:
 
 def load_run(path) -> RunSpec:
     """Read and validate a run file."""
-    path = Path(path)
+    path = locate(path)
     return parse_run(read_yaml(path, "run file", RunFileError), path)
 
 
@@ -562,7 +563,7 @@ def runs_dir() -> Path:
     import os
 
     env = os.environ.get("TWIN_RUNS_DIR")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "runs"
+    return Path(env) if env else shipped_dir("runs")
 
 
 __all__ = ["RunSpec", "CellSpec", "parse_cell", "RunFileError", "StartError", "Displacement", "SceneSpec", "PlantSpec",

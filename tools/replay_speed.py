@@ -28,6 +28,7 @@ import yaml
 def run_file(src: Path, dst: Path) -> Path:
     doc = yaml.safe_load((src / "runs" / "real" / "exp1.yaml").read_text())
     doc.pop("uncertain", None)
+    doc.pop("cell", None)
     doc["methods"] = ["dhpvs"]
     doc.setdefault("loop", {}).update(max_iterations=300, min_iterations=300)
     path = dst / f"exp1-{abs(hash(str(src)))}.yaml"

@@ -4,6 +4,7 @@ geometry and determinism tests run with both renderers ('gl' only where EGL is a
 
 import json
 import multiprocessing as mp
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -454,6 +455,10 @@ def test_parallel_workers_bit_identical_to_single_process(client, renderer):
 # A state of a real run (exp5 desired pose in the lab without people, 1-process DHPVS, ideal sensor,
 # W = 160, iteration 220) at which TinyRenderer renders lens 0's second tile as one of two images
 # depending on the calls before it: where 1-process and 2-worker runs parted before history_guard.
+# The arm of that run was drawn with primitives (tests/data/a0509_cylinders: the URDF of then, the
+# same kinematics); with the arm's meshes no state of the six replays' first 100-190 iterations was
+# found to trigger the defect, so the test keeps the world that does.
+_HISTORY_URDF = Path(__file__).resolve().parent / "data" / "a0509_cylinders" / "a0509.urdf"
 _HISTORY_Q = [1.6407067238088975, -0.07462925970979016, 1.758507742406682, -0.19495489448958053,
               1.7452772673184964, 2.7425945662018973]
 _HISTORY_T_WORLD_RIG = [[-0.410180334198426, 0.8874194314883326, 0.21033032604404045, -0.3472919728674036],
@@ -468,7 +473,7 @@ def test_history_guard_makes_images_independent_of_earlier_calls(client):
 
     rig = load_rig(width=160)
     sc = build_scene(client, "lab", seed=0)
-    robot = A0509.load(client, T_world_base=sc.T_world_base)
+    robot = A0509.load(client, T_world_base=sc.T_world_base, urdf_path=_HISTORY_URDF)
     robot.set_joint_positions(np.asarray(_HISTORY_Q))
     T = [np.asarray(_HISTORY_T_WORLD_RIG) @ Tf for Tf in rig.T_flange_camera]
     light = sc.base_light

@@ -1,4 +1,5 @@
-"""The Rerun sink's background writer: same file as in-line writing, errors surface at on_end."""
+"""The Rerun sink's background writer: same file as in-line writing; a writer's error surfaces at
+the next hook (the loop then ends the run at once), as one line naming the recording."""
 
 import os
 import subprocess
@@ -52,17 +53,39 @@ def test_recording_verifies(tmp_path, background):
     subprocess.run([rerun, "rrd", "verify", str(path)], check=True, capture_output=True)
 
 
-def test_writer_error_is_raised_at_end(tmp_path, monkeypatch):
+def test_writer_error_is_raised_at_the_next_hook(tmp_path, monkeypatch):
+    from twin.rundir import OutputError
+
     sink = RerunSink(tmp_path / "rec.rrd", name="t", background=True)
 
     def boom(*a, **k):
         raise ValueError("disk full")
 
     monkeypatch.setattr(sink, "_image", boom)
-    sink.on_start(_info())
-    sink.on_step(_record(0))
-    with pytest.raises(RuntimeError, match="rec.rrd: ValueError: disk full"):
+    with pytest.raises(OutputError, match="rec.rrd: cannot record: ValueError: disk full"):
+        sink.on_start(_info())
+        for i in range(40):   # the writer is behind by at most its queue: the error comes within it
+            sink.on_step(_record(i))
+    with pytest.raises(OutputError, match="disk full"):
         sink.on_end(_result())
+
+
+def test_checkpoint_segments_each_verify_and_join(tmp_path):
+    from twin.sinks.rerun_sink import segments_dir
+
+    path = tmp_path / "rec.rrd"
+    sink = RerunSink(path, name="t", checkpoint_every=3)
+    sink.on_start(_info())
+    for i in range(7):
+        sink.on_step(_record(i))
+    parts = sorted(segments_dir(path).glob("*.rrd"))
+    assert len(parts) == 2 and not path.exists()       # iterations 0-2 and 3-5, finished
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    for p in parts:
+        subprocess.run([rerun, "rrd", "verify", str(p)], check=True, capture_output=True)
+    sink.on_end(_result())
+    assert path.is_file() and not segments_dir(path).exists()
+    subprocess.run([rerun, "rrd", "verify", str(path)], check=True, capture_output=True)
 
 
 class _Walk:

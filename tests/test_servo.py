@@ -135,8 +135,10 @@ def test_stop_flag_interrupts_with_valid_outputs(tmp_path):
     assert json.loads((tmp_path / "i" / "summary.json").read_text())["outcome"] == "interrupted"
 
 
-def test_sigint_mid_run_leaves_summary_and_verifiable_recording(tmp_path):
-    """A real SIGINT to a running `twin servo` (analytic scene, long budget)."""
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_sigint_mid_run_leaves_summary_and_verifiable_recording(tmp_path, sig, code):
+    """A real SIGINT / SIGTERM to a running `twin servo` (analytic scene, long budget): the run
+    writes its outputs, then the command exits 128 + the signal's number."""
     out = tmp_path / "sig"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "twin.cli", "servo", "--plant", "free", "--scene", "analytic",
@@ -147,11 +149,11 @@ def test_sigint_mid_run_leaves_summary_and_verifiable_recording(tmp_path):
     while not (out / "images" / "initial.png").exists() and time.time() < deadline:
         time.sleep(0.2)
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr.decode()
+    assert proc.returncode == code, stderr.decode()
     s = read_summary(out)
-    assert s.outcome == "interrupted" and s.iterations > 0
+    assert s.outcome == "interrupted" and sig.name in s.reason and s.iterations > 0
     subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify", str(out / "recording.rrd")],
                    check=True, capture_output=True)
 

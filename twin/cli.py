@@ -25,7 +25,7 @@ LAZY = {
     "calibrate": "twin.apps.calibrate:calibrate_command",
 }
 
-from twin.apps.cliutil import Finite, MethodName, fail, input_errors  # noqa: E402
+from twin.apps.cliutil import Finite, MethodName, fail, input_errors, interrupt_code, raise_terminated  # noqa: E402
 from twin.realism import PRESETS  # noqa: E402
 from twin.runfile import SCENES, WIDTH_RANGE  # noqa: E402
 from twin.world.settings import RENDERERS  # noqa: E402
@@ -58,9 +58,9 @@ class LazyGroup(click.Group):
             fail(f"{cmd}: {exc.format_message()}")
         except click.ClickException as exc:
             fail(exc.format_message())
-        except (KeyboardInterrupt, click.Abort):
+        except (KeyboardInterrupt, click.Abort) as exc:
             click.echo("twin: interrupted", err=True)
-            sys.exit(130)
+            sys.exit(interrupt_code(exc))
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
@@ -135,15 +135,15 @@ def replay(which, method, width, max_iter, out, no_record, preset, render_worker
             if code:
                 sys.exit(code)
             return
-        rows = replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record, preset=preset,
-                           render_workers=int(render_workers), seed=seed, renderer=renderer, self_mask=self_mask)
-        if reference is not None:
+        rows, code = replay_main(which, method, width, max_iter, out or "out/replay", record=not no_record,
+                                 preset=preset, render_workers=int(render_workers), seed=seed, renderer=renderer,
+                                 self_mask=self_mask)
+        if reference is not None and not code:      # a replay a signal stopped is not judged: exit 130 / 143
             checks = gate.replay_checks(rows, reference, gate.TOLERANCE_MM if tolerance_mm is None else tolerance_mm)
             code = gate.finish(checks, junit, f"gate (--expect {expect})")
-            if code:
-                sys.exit(code)
     except input_errors() as exc:
         fail(str(exc))
+    sys.exit(code)
 
 
 @cli.command()
@@ -170,10 +170,11 @@ def servo(displacement, plant, scene, desired_joints, desired_pose, method, widt
     from twin.apps.replay import servo_main
 
     try:
-        servo_main(displacement, plant, scene, desired_joints or None, desired_pose or None, method, width, max_iter,
-                   gain, seed, out, record=not no_record, renderer=renderer)
+        code = servo_main(displacement, plant, scene, desired_joints or None, desired_pose or None, method, width,
+                          max_iter, gain, seed, out, record=not no_record, renderer=renderer)
     except input_errors() as exc:
         fail(str(exc))
+    sys.exit(code)
 
 
 @cli.command()
@@ -206,6 +207,9 @@ def bench(out, sections, quick, renderers):
 
 
 def main():
+    import signal
+
+    signal.signal(signal.SIGTERM, raise_terminated)   # every verb: SIGTERM ends in exit 143, as SIGINT in 130
     cli(prog_name="twin")
 
 

@@ -7,18 +7,27 @@ Layout of a run directory::
     trace.npz        per-iteration arrays (iteration, time_s, T_world_rig, q, cost, cond, v_rig,
                      err_t_mm, err_r_deg, margin/<signal>), written atomically
     images/          desired.png, initial.png, final.png: the acquisitions c1 | c2 (8-bit)
-    recording.rrd    the Rerun recording (when recorded)
+    recording.rrd    the Rerun recording (when recorded); while the run goes on it is a finished
+                     recording up to the last checkpoint (:mod:`twin.sinks.rerun_sink`)
+    .lock            held (flock) by the process writing the directory
 
 Every file is written to a temporary name and renamed over the old one, so a run killed at any
 moment leaves the previous complete version of each file, never half of one. A write that fails
-(disk full, read-only directory) raises :class:`OutputError` with one line naming the file.
+(disk full, a file-size limit, a read-only directory, a name too long) raises
+:class:`OutputError` with one line naming the file and the cause. One process at a time writes a
+run directory (:func:`own_run_dir`: a second one is refused with the holder's pid); a new run
+removes what an earlier run in the same directory left (:data:`RUN_FILES`), so a directory never
+mixes the files of two runs.
 """
 
 from __future__ import annotations
 
 import errno
+import fcntl
+import io
 import json
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +41,11 @@ TRACE = "trace.npz"
 IMAGES = "images"
 RECORDING = "recording.rrd"
 IMAGE_KEYS = ("desired", "initial", "final")
+LOCK = ".lock"
+#: What a run writes into its directory (removed when a new run takes the directory over).
+RUN_FILES = (SUMMARY, TRACE, RECORDING, *(f"{IMAGES}/{k}.png" for k in IMAGE_KEYS))
+#: Subdirectories a run (or its analysis) writes, removed with it.
+RUN_SUBDIRS = (f"{RECORDING}.d", "analysis")
 
 
 class OutputError(InputError):
@@ -39,11 +53,23 @@ class OutputError(InputError):
     the message is one line naming the path."""
 
 
-def _output_error(path, exc: OSError) -> OutputError:
-    why = {errno.ENOSPC: "no space left on the device", errno.EROFS: "read-only file system",
-           errno.EACCES: "permission denied", errno.ENOTDIR: "a parent is not a directory",
-           errno.EEXIST: "exists and is not a directory", errno.EDQUOT: "disk quota exceeded"}.get(exc.errno)
-    return OutputError(f"{path}: cannot write: {why or exc.strerror or exc}")
+_WHY = {errno.ENOSPC: "no space left on the device", errno.EROFS: "read-only file system",
+        errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+        errno.ENOTDIR: "a parent is not a directory", errno.EEXIST: "exists and is not a directory",
+        errno.EDQUOT: "disk quota exceeded", errno.EFBIG: "file too large (over the file-size limit)",
+        errno.ENAMETOOLONG: "file name too long", errno.EISDIR: "a directory is in the way"}
+
+
+def output_error(path, exc: OSError) -> OutputError:
+    """The one-line :class:`OutputError` of an OSError while writing ``path``."""
+    why = _WHY.get(getattr(exc, "errno", None))
+    return OutputError(f"{_short(path)}: cannot write: {why or getattr(exc, 'strerror', None) or exc}")
+
+
+def _short(path, n: int = 200) -> str:
+    """A path for a message: cut in the middle when very long (ENAMETOOLONG)."""
+    s = str(path)
+    return s if len(s) <= n else s[: n // 2 - 1] + "…" + s[-n // 2:]
 
 
 def make_dir(path) -> Path:
@@ -51,10 +77,10 @@ def make_dir(path) -> Path:
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
+        if not path.is_dir():
+            raise OutputError(f"{_short(path)}: cannot write: exists and is not a directory")
     except OSError as exc:
-        raise _output_error(path, exc) from None
-    if not path.is_dir():
-        raise OutputError(f"{path}: cannot write: exists and is not a directory")
+        raise output_error(path, exc) from None
     return path
 
 
@@ -72,17 +98,54 @@ def json_default(o):
 
 
 def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+    """``write(f)`` into a temporary file beside ``path``, then renamed over it: ``path`` is either
+    its old content or the whole new one. Any failure (also an interrupt) removes the temporary."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name[:200]}.tmp")
     try:
-        with open(tmp, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except OSError as exc:
         try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise _output_error(path, exc) from None
+            with open(tmp, "wb") as f:
+                write(f)
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+            raise
+    except OSError as exc:
+        raise output_error(path, exc) from None
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """``data`` at ``path``, atomically."""
+    path = Path(path)
+    _atomic(path, lambda f: f.write(data))
+    return path
+
+
+def write_png(path, img) -> Path:
+    """An 8-bit image as a PNG at ``path``, atomically."""
+    import cv2
+
+    path = Path(path)
+    ok, buf = cv2.imencode(".png", np.asarray(img))
+    if not ok:
+        raise OutputError(f"{_short(path)}: cannot encode the PNG")
+    return write_bytes(path, buf.tobytes())
+
+
+def save_figure(fig, path, **savefig_kw) -> Path:
+    """A matplotlib figure rendered in memory and written atomically (closed afterwards)."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    try:
+        buf = io.BytesIO()
+        fig.savefig(buf, format=path.suffix.lstrip(".") or "png", **savefig_kw)
+    finally:
+        plt.close(fig)
+    return write_bytes(path, buf.getvalue())
 
 
 def write_json_atomic(path, doc) -> None:
@@ -117,11 +180,99 @@ def write_images(run_dir, key: str, images) -> Path:
 
     path = Path(run_dir) / IMAGES / f"{key}.png"
     make_dir(path.parent)
-    ok, buf = cv2.imencode(".png", np.hstack([np.clip(np.asarray(i), 0, 255).astype(np.uint8) for i in images]))
-    if not ok:
-        raise OutputError(f"{path}: cannot encode the PNG")
-    _atomic(path, lambda f: f.write(buf.tobytes()))
-    return path
+    return write_png(path, np.hstack([np.clip(np.asarray(i), 0, 255).astype(np.uint8) for i in images]))
+
+
+class RunDirBusy(OutputError):
+    """Another process writes the run directory."""
+
+
+class RunDirLock:
+    """The exclusive ownership of a run directory: ``flock`` on ``DIR/.lock`` (released when the
+    process ends, also by SIGKILL), which holds the owner's pid for the refusal's message."""
+
+    def __init__(self, run_dir):
+        self.dir = Path(run_dir)
+        self.path = self.dir / LOCK
+        self._fd = None
+
+    def acquire(self) -> "RunDirLock":
+        make_dir(self.dir)
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise output_error(self.path, exc) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            except OSError:
+                pid = "unknown"
+            os.close(fd)
+            raise RunDirBusy(f"{_short(self.dir)}: another twin process (pid {pid}) is writing this run directory")
+        except OSError as exc:
+            os.close(fd)
+            raise output_error(self.path, exc) from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:
+            pass                      # a full disk: the lock holds all the same, the pid is unknown
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)        # closing drops the flock
+            self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def clear_run_files(run_dir) -> list[str]:
+    """Remove what an earlier run left in ``run_dir`` (:data:`RUN_FILES`, :data:`RUN_SUBDIRS`,
+    temporaries); other files are kept. Returns the names removed."""
+    d = Path(run_dir)
+    gone = []
+    for name in RUN_FILES:
+        p = d / name
+        try:
+            if p.is_file() or p.is_symlink():
+                p.unlink()
+                gone.append(name)
+        except OSError as exc:
+            raise output_error(p, exc) from None
+    for name in RUN_SUBDIRS:
+        p = d / name
+        if p.is_dir():
+            try:
+                shutil.rmtree(p)
+            except OSError as exc:
+                raise output_error(p, exc) from None
+            gone.append(name + "/")
+    for p in [*d.glob(".*.tmp"), *d.glob(f"{IMAGES}/.*.tmp")]:
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    return gone
+
+
+def own_run_dir(run_dir) -> RunDirLock:
+    """Take ``run_dir`` for a new run: made if needed, locked (:class:`RunDirBusy` names the pid of
+    another writer) and cleared of an earlier run's files. Release the returned lock at the end."""
+    lock = RunDirLock(run_dir).acquire()
+    try:
+        clear_run_files(run_dir)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def read_summary(run_dir) -> RunSummary:

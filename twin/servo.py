@@ -16,7 +16,8 @@ Outcomes:
     violation      the plant reported a joint / workspace / collision limit (record attached)
     degenerate     L_Theta rank-deficient or non-finite: no twist was sent to the plant
     interrupted    SIGINT / SIGTERM (or a stop request) before any of the above
-    error          an exception escaped (re-raised after the sinks have closed the run)
+    error          an exception escaped, also from a sink (an output that cannot be written ends
+                   the run at once): re-raised after the sinks have closed the run
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -112,6 +113,15 @@ class StopFlag:
 
     def is_set(self) -> bool:
         return self._event.is_set()
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's code of the stop: 128 + the signal's number (130 SIGINT, 143 SIGTERM); 0 when
+        not stopped by a signal."""
+        try:
+            return 128 + int(signal.Signals[self.signal_name]) if self.is_set() else 0
+        except KeyError:
+            return 0
 
 
 @contextmanager
@@ -209,9 +219,6 @@ def run_loop(
         needs_ranges: hand the servo the acquisition's range maps (else None).
     """
     stop = stop or StopFlag()
-    if info is not None:
-        for s in sinks:
-            s.on_start(info)
     stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations,
                    config.stall_motion_m, config.stall_motion_deg)
     totals = {"acquire": 0.0, "control": 0.0, "plant": 0.0, "sinks": 0.0}
@@ -221,7 +228,11 @@ def run_loop(
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
     stepped = getattr(plant, "command", "velocity") == "step"
+    failure = None
     try:
+        if info is not None:
+            for s in sinks:
+                s.on_start(info)
         for it in range(config.max_iterations):
             if stop.is_set():
                 outcome, reason = "interrupted", f"interrupted by {stop.signal_name}"
@@ -301,6 +312,7 @@ def run_loop(
         outcome, reason = "interrupted", "interrupted by KeyboardInterrupt"
     except BaseException as exc:
         outcome, reason = "error", f"{type(exc).__name__}: {exc}"
+        failure = exc
         raise
     finally:
         T_final = np.asarray(plant.rig_pose(), dtype=float)
@@ -314,12 +326,14 @@ def run_loop(
             would_have_stopped=None if crossing is None else crossing.to_dict(),
         )
         first = None
-        for s in sinks:                 # every sink closes its outputs, even if another one fails
+        for s in sinks:                 # every sink closes its outputs, even if another one fails ...
             try:
                 s.on_end(result)
             except BaseException as exc:  # noqa: BLE001 - re-raised below, after the others
                 first = first or exc
-        if first is not None:
+                if result.outcome != "error":   # ... and the later ones (the summary) say it did
+                    result = replace(result, outcome="error", reason=f"{type(exc).__name__}: {exc}")
+        if first is not None and failure is None:
             raise first
     return result
 

@@ -768,7 +768,7 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
     """Run the campaign CONFIG (e.g. runs/sim/table1.yaml) into DIR/results.sqlite."""
     from twin.apps import gate
     from twin.campaign_store import CampaignStoreError
-    from twin.apps.cliutil import fail, input_errors
+    from twin.apps.cliutil import fail, input_errors, interrupt_code
 
     if ensemble_k is not None and (limit is not None or dry_run or expect):
         fail(f"{'--limit' if limit is not None else '--dry-run' if dry_run else '--expect'}: not with --ensemble")
@@ -803,9 +803,9 @@ def campaign(config, workers, width, limit, out, resume, ray_address, dry_run, e
                                ray=ray_address)
     except (CampaignError, CampaignStoreError, *input_errors()) as exc:
         fail(str(exc))
-    except KeyboardInterrupt:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
+    except KeyboardInterrupt as exc:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
         click.echo(interrupted_message(rep), err=True)
-        sys.exit(130)
+        sys.exit(interrupt_code(exc))
     if ensemble_k is None:
         click.echo(report_line(rep))
         code = exit_status(rep)

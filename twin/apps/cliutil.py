@@ -36,6 +36,19 @@ def fail(msg: str):
     sys.exit(2)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a run (a run routes it to its stop flag): unwinds like Ctrl-C, exit 143."""
+
+
+def raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def interrupt_code(exc: BaseException) -> int:
+    """The exit code of an interrupt: 143 for SIGTERM (:class:`Terminated`), 130 for SIGINT."""
+    return 143 if isinstance(exc, Terminated) else 130
+
+
 def input_errors() -> tuple:
     """The exceptions that mean bad input (one line, exit 2)."""
     from twin.validate import InputError

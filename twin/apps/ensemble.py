@@ -209,11 +209,13 @@ def ensemble_main(which, method, width, max_iter, out, preset, seed, renderer, k
         rep = replay_ensemble(specs, k, out, seed=seed, method=method, workers=workers, ray=ray, resume=resume,
                               record=record, progress=progress)
         return finish_ensemble(rep, out)
-    except KeyboardInterrupt:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
+    except KeyboardInterrupt as exc:  # outside the runs' own stop (SIGINT while they run stops them cleanly)
         import click
 
+        from twin.apps.cliutil import interrupt_code
+
         click.echo(interrupted_message(rep), err=True)
-        return 130
+        return interrupt_code(exc)
 
 
 def load_specs(which: str, changes: dict) -> list[RunSpec]:

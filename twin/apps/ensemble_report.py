@@ -44,7 +44,7 @@ import numpy as np
 from twin import records
 from twin.apps.table import BASELINES, LABELS, aggregate
 from twin.records import OUTCOME_CLASSES, OUTCOME_GROUP, PAPER_OUTCOME_GROUP
-from twin.rundir import write_text
+from twin.rundir import save_figure, write_text
 from twin.uncertainty import Unknowns, correlation_ratio, parse_unknowns, permutation_p, wilson
 
 GROUPS = ("converged", "violation", "failed")
@@ -472,8 +472,7 @@ def outcomes_figure(path: Path, cells: list[Cell], replay: bool) -> None:
     handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[c]) for c in OUTCOME_CLASSES]
     ax.legend(handles, OUTCOME_CLASSES, fontsize=7, ncol=5, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def sensitivity_figure(path: Path, cells: list[Cell], sens: dict) -> bool:
@@ -518,8 +517,7 @@ def sensitivity_figure(path: Path, cells: list[Cell], sens: dict) -> bool:
             if j == 0:
                 ax.set_ylabel(f"{c.label}\nP(conv)", fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
     return True
 
 

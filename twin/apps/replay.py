@@ -9,7 +9,7 @@ import click
 
 from twin.records import OUTCOME_GROUP, PAPER_OUTCOME_GROUP, PoseError, RunSummary, outcome_class
 from twin.resources import locate
-from twin.rundir import make_dir, write_text
+from twin.rundir import RunDirLock, make_dir, write_text
 from twin.runfile import RunFileError, load_run, parse_run, runs_dir
 from twin.servo import StopFlag, stop_on_signals
 
@@ -92,7 +92,13 @@ def _run_all(specs_methods, out, record, render_workers=0):
             summaries.append(s)
             click.echo(f"{spec.experiment} {method}: {s.outcome} after {s.iterations} it, final {_fmt_err(s.final_error)}, "
                        f"{s.iterations_per_s or 0:.1f} it/s -> {out / f'{spec.experiment}-{method}'}")
-    return summaries
+    return summaries, stop
+
+
+def exit_code(stop: StopFlag, summaries=()) -> int:
+    """The verb's exit code once its outputs are written: 130 / 143 when SIGINT / SIGTERM stopped
+    it, else 0 (whatever the runs' outcomes)."""
+    return stop.exit_code
 
 
 def flag_changes(width=None, max_iter=None, preset=None, seed=None, renderer=None, self_mask=None) -> dict:
@@ -105,8 +111,9 @@ def flag_changes(width=None, max_iter=None, preset=None, seed=None, renderer=Non
 
 
 def replay_main(which, method, width, max_iter, out, record=True, preset=None, render_workers=0, seed=None,
-                renderer=None, self_mask=None) -> list[dict]:
-    """Replay the cells, print and write replay.md / replay.json; returns the rows."""
+                renderer=None, self_mask=None) -> tuple[list[dict], int]:
+    """Replay the cells, print and write replay.md / replay.json; returns the rows and the signal's
+    exit code (:func:`exit_code`: 0 unless SIGINT / SIGTERM stopped the replay)."""
     specs = [load_run(p) for p in resolve_runs(which)]
     changes = flag_changes(width, max_iter, preset, seed, renderer, self_mask)
     todo = []
@@ -115,13 +122,14 @@ def replay_main(which, method, width, max_iter, out, record=True, preset=None, r
         methods = spec.methods if method == "all" else (method,)
         todo += [(spec, m) for m in methods]
     out = make_dir(out)
-    summaries = _run_all(todo, out, record, render_workers)
-    rows = table_rows(summaries)
-    md = markdown_table(rows)
-    click.echo("\n" + md)
-    write_text(out / "replay.md", md)
-    write_text(out / "replay.json", json.dumps(rows, indent=2))
-    return rows
+    with RunDirLock(out):                  # one replay at a time writes this --out
+        summaries, stop = _run_all(todo, out, record, render_workers)
+        rows = table_rows(summaries)
+        md = markdown_table(rows)
+        click.echo("\n" + md)
+        write_text(out / "replay.md", md)
+        write_text(out / "replay.json", json.dumps(rows, indent=2))
+    return rows, exit_code(stop, summaries)
 
 
 def servo_main(displacement, plant, scene, desired_joints, desired_pose, method, width, max_iter, gain, seed, out,
@@ -150,3 +158,4 @@ def servo_main(displacement, plant, scene, desired_joints, desired_pose, method,
     with stop_on_signals(stop):
         s = execute(spec, method, Path(out), record=record, stop=stop)
     click.echo(f"servo {method}: {s.outcome} ({s.reason}) after {s.iterations} it, final {_fmt_err(s.final_error)} -> {out}")
+    return exit_code(stop, [s])

@@ -1,7 +1,8 @@
 """Execute one (run spec, method) pair: open the cell, run the loop, write the run directory.
 
 Output directory per run (:mod:`twin.rundir`): ``summary.json``, ``trace.npz``, ``images/`` and
-``recording.rrd``.
+``recording.rrd``. The directory is owned for the run (a second writer is refused with the
+holder's pid) and cleared of an earlier run's files first.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 from twin import methods
 from twin.cell import open_cell
 from twin.records import RunInfo, RunSummary
-from twin.rundir import RECORDING, make_dir
+from twin.rundir import LOCK, RECORDING, own_run_dir
 from twin.runfile import RunSpec
 from twin.servo import StopFlag, run_loop
 from twin.validate import InputError
@@ -75,15 +76,23 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
 
     ``render_workers=2`` renders the two lenses in two worker processes: the same trajectory as one
     process (the renderer pins TinyRenderer's call parity: :mod:`twin.world.renderer`). ``sinks``:
-    more sinks (:class:`twin.sinks.Sink`), called after the summary's and the recording's. BLAS runs on
-    one thread meanwhile (:func:`twin.threads.one_blas_thread`)."""
-    with one_blas_thread():
-        return _execute(spec, method, out_dir, record, stop, progress, render_workers, sinks)
+    more sinks (:class:`twin.sinks.Sink`), called after the recording's and the summary's. BLAS runs on
+    one thread meanwhile (:func:`twin.threads.one_blas_thread`).
 
-
-def _execute(spec, method, out_dir, record, stop, progress, render_workers, sinks) -> RunSummary:
+    Raises:
+        RunDirBusy: another process writes ``out_dir``.
+        OutputError: an output cannot be written (the summary then says ``error`` and why, if it
+            could be written)."""
     fresh = not Path(out_dir).exists()
-    out_dir = make_dir(out_dir)
+    lock = own_run_dir(out_dir)
+    try:
+        with one_blas_thread():
+            return _execute(spec, method, Path(out_dir), fresh, record, stop, progress, render_workers, sinks)
+    finally:
+        lock.release()
+
+
+def _execute(spec, method, out_dir, fresh, record, stop, progress, render_workers, sinks) -> RunSummary:
     m = methods.get(method)
     options = spec.method_options.get(method) or methods.make_options(m)
     # Without a recording (or sinks of the caller's) nobody looks at the lens a one-lens method does not
@@ -94,7 +103,8 @@ def _execute(spec, method, out_dir, record, stop, progress, render_workers, sink
         cell = open_cell(spec, lenses=tuple(m.lenses) if skip else (0, 1), workers=render_workers,
                          with_range=m.needs_ranges)
     except InputError:              # refused before anything was written: leave no empty directory behind
-        if fresh and not any(out_dir.iterdir()):
+        if fresh and all(p.name == LOCK for p in out_dir.iterdir()):
+            (out_dir / LOCK).unlink(missing_ok=True)
             out_dir.rmdir()
         raise
     with cell:
@@ -104,12 +114,15 @@ def _execute(spec, method, out_dir, record, stop, progress, render_workers, sink
             cell.describe["lens_work_in_render_workers"] = True
         header = {"experiment": spec.experiment, "method": method, "plant": spec.plant.kind, "scene": spec.scene.name,
                   "paper": spec.paper.get(method)}
-        extra, sinks = list(sinks), [SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)]
+        summary = SummarySink(out_dir, header, checkpoint_every=spec.loop.checkpoint_every)
+        extra, sinks = list(sinks), []
         view = run_view(cell, scene=record)
-        if record:
+        if record:     # before the summary: its segment (and at the end the joined file) is on disk first
             from twin.sinks.rerun_sink import RerunSink
 
-            sinks.append(RerunSink(Path(out_dir) / RECORDING, name=f"{spec.experiment}-{method}"))
+            sinks.append(RerunSink(out_dir / RECORDING, name=f"{spec.experiment}-{method}",
+                                   checkpoint_every=spec.loop.checkpoint_every))
+        sinks.append(summary)
         sinks += extra
         sinks.append(ProgressSink(f"{spec.experiment} {method}", spec.loop.max_iterations, force=progress))
         info = RunInfo(T_world_desired=cell.T_world_desired, T_world_start=cell.T_world_start,
@@ -123,4 +136,4 @@ def _execute(spec, method, out_dir, record, stop, progress, render_workers, sink
 
         run_loop(acquire, cell.plant, servo, cell.T_world_desired, spec.loop, sinks=sinks, info=info, stop=stop,
                  needs_ranges=m.needs_ranges)
-        return sinks[0].summary
+        return summary.summary

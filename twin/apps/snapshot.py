@@ -104,9 +104,7 @@ from twin.world.catalog import SCENE_NAMES  # noqa: E402
 def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, renderer):
     """Write one acquisition as c1 | c2 side by side (height = width per lens, 0 outside the
     fisheye circles)."""
-    import cv2
-
-    from twin.rundir import OutputError, make_dir
+    from twin.rundir import make_dir, write_png
     from twin.world.settings import RenderSettings
 
     try:
@@ -115,11 +113,7 @@ def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, re
         make_dir(Path(out).parent)
         img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
                              time_s, iteration, settings=RenderSettings(renderer=renderer, light=None))
-        ok, buf = cv2.imencode(".png", img)
-        try:
-            Path(out).write_bytes(buf.tobytes())
-        except OSError as exc:
-            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
+        write_png(out, img)
     except input_errors() as exc:
         fail(str(exc))
     click.echo(f"wrote {out} ({img.shape[1]}x{img.shape[0]}, scene {scene}, seed {seed})", err=True)

@@ -42,7 +42,7 @@ from pathlib import Path
 import click
 
 from twin.apps import gate
-from twin.rundir import read_run, write_text
+from twin.rundir import read_run, save_figure, write_text
 
 LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS_c1", "hpvs-c2": "HPVS_c2"}
 METRICS = (("cs_pct", "CS", "%", 0), ("tl_m", "TL", "m", 2), ("ta_m2", "TA", "m²", 3), ("cn", "CN", "", 2))
@@ -243,8 +243,7 @@ def figure(path: Path, out_dir: Path, rows, agg, paper, methods, difficulties, n
         ax3.tick_params(labelsize=6)
         ax3.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def read_campaign(out_dir) -> dict:

@@ -31,13 +31,28 @@ with every recording: the six images in a grid, the 3D cell, and the time series
 Writing happens on a background thread (``background=True``, the default): each hook copies what
 it needs and queues the logging, so JPEG encoding and Rerun's serialisation overlap the next
 acquisition instead of adding to the iteration. The queue is bounded (the loop waits if the writer
-falls behind); ``on_end`` drains it, so a finished or interrupted run's file is complete, and an
-error in the writer is raised there.
+falls behind).
+
+Checkpoints: the stream goes to memory (``RecordingStream.binary_stream``), and every
+``checkpoint_every`` iterations what it holds is written as a finished segment (an RRD stream with
+its footer) ``recording.rrd.d/NNNN.rrd``, atomically through :mod:`twin.rundir`, before the
+run's checkpoint summary. At the end the segments are joined (``rerun rrd merge``) into
+``recording.rrd`` and removed -- before the final summary is written, so a summary that says the
+run ended always stands beside a finished recording. A run killed at any moment leaves the
+segments up to its last checkpoint, each of which ``rerun rrd verify`` accepts and the viewer
+opens (``rerun DIR/recording.rrd.d/*.rrd``); ``twin repair DIR`` joins them into
+``recording.rrd``. A write that fails (a full disk, a file-size limit, a read-only directory)
+raises :class:`twin.rundir.OutputError` at the next step, which ends the run at once.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import queue
+import shutil
+import subprocess
+import sys
 import threading
 import uuid
 from dataclasses import replace
@@ -47,6 +62,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from twin.rundir import OutputError, make_dir, output_error, write_bytes
 from twin.sinks import Sink
 
 JPEG_QUALITY = 80
@@ -92,6 +108,57 @@ def _part(name) -> str:
     return rr.escape_entity_path_part(str(name))
 
 
+def rerun_cli() -> list[str]:
+    """The command of Rerun's CLI (the binary of the ``rerun_cli`` package, else ``rerun`` on PATH)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        exe = Path(spec.origin).parent / "rerun"
+        if exe.is_file() and os.access(exe, os.X_OK):
+            return [str(exe)]
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    return [exe]
+
+
+def segments_dir(path) -> Path:
+    """Where the finished segments of recording ``path`` go while its run goes on."""
+    path = Path(path)
+    return path.with_name(path.name + ".d")
+
+
+def join_segments(path) -> Path | None:
+    """Join the segments of ``path`` (:func:`segments_dir`) into ``path``, atomically, and remove
+    them; None when there are none. Raises OutputError (one line) when the join cannot be written."""
+    path = Path(path)
+    d = segments_dir(path)
+    parts = sorted(d.glob("[0-9]*.rrd")) if d.is_dir() else []
+    if not parts:
+        return None
+    if len(parts) == 1:
+        try:
+            os.replace(parts[0], path)
+        except OSError as exc:
+            raise output_error(path, exc) from None
+    else:
+        tmp = path.with_name(f".{path.name}.tmp")
+        try:
+            done = subprocess.run([*rerun_cli(), "rrd", "merge", *map(str, parts), "-o", str(tmp)],
+                                  capture_output=True, text=True, env={**os.environ, "RUST_LOG": "error"})
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot join the recording's segments: {exc.strerror or exc}") from None
+        try:
+            if done.returncode != 0:
+                last = (done.stderr.strip().splitlines() or ["rerun rrd merge failed"])[-1]
+                why = "file too large (over the file-size limit)" if done.returncode == -25 else last[-200:]
+                raise OutputError(f"{path}: cannot write: {why} (the segments stay in {d})")
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise output_error(path, exc) from None
+        finally:
+            tmp.unlink(missing_ok=True)
+    shutil.rmtree(d, ignore_errors=True)
+    return path
+
+
 def _u8(img) -> np.ndarray:
     return np.clip(np.asarray(img), 0, 255).astype(np.uint8)
 
@@ -107,18 +174,25 @@ class RerunSink(Sink):
             named-frame transforms (``rerun.urdf.UrdfJoint.compute_transform``). Default: the
             ``robot`` of the run's view.
         trajectory_every: re-log the trajectory strip every this many iterations.
+        checkpoint_every: write a finished segment every this many iterations (0: only at the end).
     """
 
-    def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10, background: bool = True):
+    def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10, background: bool = True,
+                 checkpoint_every: int = 0):
         import rerun as rr
 
         self.rr = rr
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_dir(self.path.parent)
+        self.segments = segments_dir(self.path)
+        shutil.rmtree(self.segments, ignore_errors=True)
         rid = uuid.uuid5(uuid.NAMESPACE_URL, f"twin/{name}")
         self.rec = rr.RecordingStream("twin-dhpvs", recording_id=rid,
                                       batcher_config=rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S, flush_num_bytes=4 << 20))
-        self.rec.save(str(self.path))
+        self._stream = self.rec.binary_stream()
+        self._n_segments = 0
+        self.checkpoint_every = int(checkpoint_every)
+        self._steps = 0
         self.robot = robot
         self.people = {}
         self.every = trajectory_every
@@ -143,14 +217,46 @@ class RerunSink(Sink):
             if self._error is None:
                 try:
                     job()
-                except BaseException as exc:  # noqa: BLE001 - re-raised in on_end
+                except BaseException as exc:  # noqa: BLE001 - raised by the loop's next hook
                     self._error = exc
 
-    def _submit(self, job):
+    def _submit(self, job, wait: bool = False):
+        self._raise()
         if self._queue is None:
             job()
-        else:
+            return
+        if not wait:
             self._queue.put(job)
+            return
+        done = threading.Event()
+
+        def then():
+            try:
+                job()
+            finally:
+                done.set()
+
+        self._queue.put(then)
+        done.wait()
+        self._raise()
+
+    def _raise(self):
+        """The writer's error, as one line naming the file (OutputError) or the recording."""
+        exc = self._error
+        if exc is None:
+            return
+        if isinstance(exc, OutputError):
+            raise exc
+        raise OutputError(f"{self.path}: cannot record: {type(exc).__name__}: {exc}") from exc
+
+    def _write_segment(self):
+        """What the stream holds since the last segment, as the next finished segment file."""
+        data = self._stream.read(flush=True)
+        if not data:
+            return
+        make_dir(self.segments)
+        write_bytes(self.segments / f"{self._n_segments:04d}.rrd", bytes(data))
+        self._n_segments += 1
 
     # --- helpers -----------------------------------------------------------------------
 
@@ -174,18 +280,27 @@ class RerunSink(Sink):
 
     def on_step(self, r):
         r = replace(r, images=[np.array(i, copy=True) for i in r.images], margins=dict(r.margins))
-        self._submit(lambda: self._step(r))
+        self._steps += 1
+        checkpoint = self.checkpoint_every and self._steps % self.checkpoint_every == 0 and r.violation is None
+        if checkpoint:     # the segment is on disk before the run's checkpoint summary
+            self._submit(lambda: (self._step(r), self._write_segment()), wait=True)
+        else:
+            self._submit(lambda: self._step(r))
 
     def on_end(self, result):
+        """Finish the recording: the last segment, then the segments joined into the ``.rrd``."""
         if self._closed:
             return
         self._closed = True
-        self._submit(lambda: self._end(result))
-        if self._queue is not None:
-            self._queue.put(None)
-            self._thread.join()
-        if self._error is not None:
-            raise RuntimeError(f"recording {self.path}: {type(self._error).__name__}: {self._error}") from self._error
+        try:
+            if self._error is None:
+                self._submit(lambda: self._end(result))
+        finally:
+            if self._queue is not None:
+                self._queue.put(None)
+                self._thread.join()
+        self._raise()
+        join_segments(self.path)
 
     # --- logging (on the writer thread) ----------------------------------------------------
 
@@ -304,8 +419,9 @@ class RerunSink(Sink):
         self.points.append(np.asarray(result.T_world_final)[:3, 3])
         rec.log("world/trajectory", rr.LineStrips3D([self.points], colors=[[255, 120, 0]]))
         rec.log("events", rr.TextLog(f"outcome {result.outcome}: {result.reason}", level="INFO"))
-        rec.flush()
+        self._write_segment()
         rec.disconnect()
+        self._write_segment()
 
 
 def quat_xyzw(R) -> np.ndarray:

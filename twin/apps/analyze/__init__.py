@@ -41,7 +41,7 @@ import click
 from twin.apps.analyze.counterfactual import run_counterfactuals
 from twin.apps.analyze.facts import REFERENCE_METHOD, _pick_reference, _same_start
 from twin.apps.analyze.text import cause_sentence, replay_report, safe_run_report  # noqa: F401 - the analysis' words
-from twin.rundir import RunDir, find_run_dirs, read_run
+from twin.rundir import RunDir, find_run_dirs, make_dir, read_run
 from twin.validate import InputError
 
 
@@ -94,7 +94,7 @@ def analyze(path, out=None, counterfactual: bool = False) -> Path:
         hint = (f" (found {', '.join(found)}: the run did not finish writing its outputs)" if found else
                 " (expected a run directory written by twin servo / twin replay, or a directory of them)")
         raise AnalyzeError(root, "no summary.json here or in its subdirectories" + hint)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     runs = [read_run(d) for d in runs_dirs]
     if counterfactual:
         for r in runs:
@@ -117,10 +117,10 @@ def analyze(path, out=None, counterfactual: bool = False) -> Path:
                    "(into <run dir>/counterfactual/; those on disk are reused)")
 def analyze_command(path, out, counterfactual):
     """Failure analysis of a run directory or a replay directory: report.md with PNG plots."""
-    from twin.apps.cliutil import fail
+    from twin.apps.cliutil import fail, input_errors
 
     try:
         report = analyze(path, out, counterfactual=counterfactual)
-    except AnalyzeError as exc:
+    except input_errors() as exc:
         fail(str(exc))
     click.echo(str(report))

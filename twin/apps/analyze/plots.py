@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from twin.fmt import margin_mm, num  # noqa: E402
-from twin.rundir import RunDir  # noqa: E402
+from twin.rundir import OutputError, RunDir, make_dir, save_figure  # noqa: E402
 
 METHOD_COLORS = {"dhpvs": "tab:blue", "hpvs-c1": "tab:orange", "hpvs-c2": "tab:green"}
 METHOD_LABELS = {"dhpvs": "DHPVS", "hpvs-c1": "HPVS c1", "hpvs-c2": "HPVS c2"}
@@ -42,12 +42,12 @@ def method_color(method: str, k: int = 0) -> str:
 
 def _save(fig, path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(path, dpi=DPI)
-    finally:
+        make_dir(path.parent)
+    except OutputError:
         plt.close(fig)
-    return path
+        raise
+    return save_figure(fig, path, dpi=DPI)
 
 
 def _finite(a) -> np.ndarray:
@@ -304,9 +304,11 @@ def plot_acquisitions(path, rows, title: str = "", note: str = "") -> Path:
 
 # ---------------------------------------------------------------------- inputs from a run
 def draw(notes: list, fn, *args, **kw):
-    """Draw one figure; a failure is reported in the notes, never raised."""
+    """Draw one figure; a failure to draw is reported in the notes (one to write it is raised)."""
     try:
         return fn(*args, **kw)
+    except OutputError:
+        raise
     except Exception as exc:  # noqa: BLE001 - the report goes on without this figure
         notes.append(f"a figure could not be drawn ({fn.__name__}: {type(exc).__name__}: {exc})")
         return None

@@ -16,7 +16,7 @@ from twin.apps.analyze.facts import (COMPARISON_HEAD, COMPARISON_NOTE, REFERENCE
                                      urdf_joint_limits, violation_facts)
 from twin.fmt import num, sig
 from twin.records import violation_sentence
-from twin.rundir import RunDir
+from twin.rundir import OutputError, RunDir, make_dir, write_text
 
 
 def _at(v: dict) -> str:
@@ -73,7 +73,7 @@ def _md_table(head, rows) -> list[str]:
 
 def run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: str = "") -> str:
     """Write out_dir/report.md (and its PNGs) for one run; returns the Markdown."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_dir(out_dir)
     s = run.summary
     notes = list(run.notes)
     limits, lim_src = safety_limits(s)
@@ -226,7 +226,7 @@ def run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_note: 
                                                    "were all read."]
     md.append("")
     text = "\n".join(md)
-    (out_dir / "report.md").write_text(text)
+    write_text(out_dir / "report.md", text)
     return text
 
 
@@ -252,12 +252,14 @@ def safe_run_report(run: RunDir, out_dir: Path, ref: RunDir | None = None, ref_n
     the cause and the error (the command never crashes on a run directory it can read)."""
     try:
         return run_report(run, out_dir, ref, ref_note)
+    except OutputError:
+        raise
     except Exception as exc:  # noqa: BLE001 - reported in the file
-        out_dir.mkdir(parents=True, exist_ok=True)
+        make_dir(out_dir)
         cause = cause_sentence(run.violation) if run.violation else f"no limit was hit; {outcome_sentence(run)}"
         text = (f"# {_title(run)}\n\nRun directory `{run.dir}`.\n\n## Cause\n\n{cause}.\n\n"
                 f"## Analysis failed\n\n{type(exc).__name__}: {exc}\n\n```\n{traceback.format_exc()}```\n")
-        (out_dir / "report.md").write_text(text)
+        write_text(out_dir / "report.md", text)
         return text
 
 
@@ -316,7 +318,7 @@ def replay_report(root: Path, runs: list[RunDir], incomplete: list[Path], out: P
     md += ["Each method's own report (cause, closest approaches, trajectory, joints, safety signals, photometric "
            "error, acquisitions) is linked from the method column.", ""]
     text = "\n".join(md)
-    (out / "report.md").write_text(text)
+    write_text(out / "report.md", text)
     return text
 
 

@@ -1,5 +1,5 @@
-"""Faults lose nothing: a killed run leaves its last checkpoint (summary, trace) and a recording of
-what it logged; a full disk is one line and leaves the files as they were; campaign stores are
+"""Faults lose nothing: a killed run leaves its last checkpoint (summary, trace) and the recording's
+finished segments up to it (`twin repair` joins them); a full disk is one line and leaves the files as they were; campaign stores are
 locked against a second writer, checked on --resume, and refused (never overwritten) when corrupt."""
 
 import errno
@@ -46,11 +46,14 @@ def test_sigkill_mid_run_leaves_the_last_checkpoint_and_a_readable_recording(tmp
 
     with np.load(out / "trace.npz") as tr:
         assert len(tr["iteration"]) == s.iterations
-    rrd = out / "recording.rrd"
-    subprocess.run([RERUN, "rrd", "verify", "--check-footers", "false", str(rrd)], check=True, capture_output=True)
-    whole = tmp_path / "whole.rrd"
-    subprocess.run([RERUN, "rrd", "merge", str(rrd), "-o", str(whole)], check=True, capture_output=True)
-    subprocess.run([RERUN, "rrd", "verify", str(whole)], check=True, capture_output=True)
+    from twin.sinks.rerun_sink import segments_dir
+
+    parts = sorted(segments_dir(out / "recording.rrd").glob("*.rrd"))
+    assert parts and 50 * len(parts) >= s.iterations and not (out / "recording.rrd").exists()
+    for p in parts:                            # each segment is a finished recording
+        subprocess.run([RERUN, "rrd", "verify", str(p)], check=True, capture_output=True)
+    assert CliRunner().invoke(cli, ["repair", str(out)]).exit_code == 0
+    subprocess.run([RERUN, "rrd", "verify", str(out / "recording.rrd")], check=True, capture_output=True)
 
 
 def test_disk_full_is_one_line_and_keeps_the_previous_files(tmp_path, monkeypatch):

@@ -178,6 +178,25 @@ def servo(displacement, plant, scene, desired_joints, desired_pose, method, widt
 
 
 @cli.command()
+@click.argument("run_dir", metavar="DIR", type=click.Path(file_okay=False))
+def repair(run_dir):
+    """Join the recording segments a stopped run left (DIR/recording.rrd.d/) into DIR/recording.rrd."""
+    from pathlib import Path
+
+    from twin.rundir import RECORDING, RunDirLock
+    from twin.sinks.rerun_sink import join_segments
+
+    try:
+        if not Path(run_dir).is_dir():
+            fail(f"{run_dir}: no such run directory")
+        with RunDirLock(run_dir):
+            path = join_segments(Path(run_dir) / RECORDING)
+    except input_errors() as exc:
+        fail(str(exc))
+    click.echo(f"wrote {path}" if path else f"{run_dir}: no recording segments to join (nothing to repair)")
+
+
+@cli.command()
 @click.option("--out", default="bench-out/bench.json", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--section", "sections", multiple=True, type=click.Choice(["control", "render", "sensor", "arm", "replay"]),
               help="sections to run (default all)")

@@ -195,8 +195,13 @@ class RunDirLock:
         self.dir = Path(run_dir)
         self.path = self.dir / LOCK
         self._fd = None
+        self.made = False     #: the directory did not exist before
 
     def acquire(self) -> "RunDirLock":
+        try:
+            self.made = not self.dir.is_dir()
+        except OSError as exc:
+            raise output_error(self.dir, exc) from None
         make_dir(self.dir)
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)

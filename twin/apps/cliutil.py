@@ -45,8 +45,13 @@ def raise_terminated(signum, frame):
 
 
 def interrupt_code(exc: BaseException) -> int:
-    """The exit code of an interrupt: 143 for SIGTERM (:class:`Terminated`), 130 for SIGINT."""
-    return 143 if isinstance(exc, Terminated) else 130
+    """The exit code of an interrupt: 143 for SIGTERM (:class:`Terminated`, also as the cause of
+    click's Abort), 130 for SIGINT."""
+    while exc is not None:
+        if isinstance(exc, Terminated):
+            return 143
+        exc = exc.__cause__ or exc.__context__
+    return 130
 
 
 def input_errors() -> tuple:

@@ -83,8 +83,8 @@ def execute(spec: RunSpec, method: str, out_dir, record: bool = True, stop: Stop
         RunDirBusy: another process writes ``out_dir``.
         OutputError: an output cannot be written (the summary then says ``error`` and why, if it
             could be written)."""
-    fresh = not Path(out_dir).exists()
     lock = own_run_dir(out_dir)
+    fresh = lock.made
     try:
         with one_blas_thread():
             return _execute(spec, method, Path(out_dir), fresh, record, stop, progress, render_workers, sinks)

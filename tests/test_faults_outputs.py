@@ -266,3 +266,15 @@ def test_a_verb_without_a_run_exits_with_the_signal(tmp_path, sig, code):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
     assert "Traceback" not in err and not (tmp_path / "s.png").exists()
+
+
+# -------------------------------------------------------------------------------------- width
+@pytest.mark.parametrize("verb", ["servo", "snapshot"])
+def test_a_width_beyond_the_widest_atlas_is_one_line(tmp_path, verb):
+    from twin.world.renderer import WIDTH_MAX_PX
+
+    args = {"servo": ["servo", "--plant", "free", "--scene", "analytic", "--displacement", "0.05", "0", "0", "0",
+                      "0", "2", "--max-iter", "1", "--out", str(tmp_path / "o")],
+            "snapshot": ["snapshot", "--out", str(tmp_path / "s.png")]}[verb]
+    r = CliRunner().invoke(cli, [*args, "--width", str(WIDTH_MAX_PX + 1)])
+    assert r.exit_code == 2 and f"{WIDTH_MAX_PX}" in r.output and "Traceback" not in r.output, r.output

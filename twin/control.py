@@ -33,6 +33,11 @@ class DegenerateInteraction(RuntimeError):
     """L is rank-deficient or non-finite: no safe twist can be computed."""
 
 
+#: Smallest gain lambda (1/s): below it even the longest budget (1e6 iterations at 30 Hz, 3.3e4 s)
+#: closes less than 4 % of the error (it decays as exp(-lambda t)): no servoing.
+GAIN_MIN = 1e-6
+
+
 @dataclass(frozen=True)
 class ControlConfig:
     """Control law settings.
@@ -52,7 +57,7 @@ class ControlConfig:
     def __post_init__(self):
         choice(self.law, "law", LAWS)
         choice(self.L_at, "L_at", L_AT)
-        object.__setattr__(self, "gain", number(self.gain, "gain", lo=0.0, lo_open=True, hi=1e4, unit="1/s"))
+        object.__setattr__(self, "gain", number(self.gain, "gain", lo=GAIN_MIN, hi=1e4, unit="1/s"))
         object.__setattr__(self, "mu", number(self.mu, "mu", lo=0.0, hi=1e6))
 
     def to_dict(self) -> dict:

@@ -40,6 +40,11 @@ def lenses_of(method: str) -> tuple[int, ...]:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}") from None
 
 
+#: Smallest constant range: the renderer's default near plane (2 cm); nothing nearer is seen, and
+#: L_x's translation columns grow as 1/rho (rho = 1e-320 overflows them at the first iteration).
+RHO_MIN_M = 0.02
+
+
 @dataclass(frozen=True)
 class FeatureConfig:
     """How images become the photometric feature.
@@ -65,7 +70,7 @@ class FeatureConfig:
                                                          unit="px"))
         object.__setattr__(self, "border_px", number(self.border_px, "border_px", lo=0, hi=BORDER_MAX_PX, integer=True,
                                                      unit="px"))
-        object.__setattr__(self, "rho_m", number(self.rho_m, "rho_m", lo=0.0, lo_open=True, hi=100.0, unit="m"))
+        object.__setattr__(self, "rho_m", number(self.rho_m, "rho_m", lo=RHO_MIN_M, hi=100.0, unit="m"))
         object.__setattr__(self, "self_mask", boolean(self.self_mask, "self_mask"))
 
     def exclusion_radius_px(self) -> int:

@@ -25,7 +25,7 @@ from twin.safety import SafetyConfig
 from twin.servo import MAX_ITERATIONS, LoopConfig
 from twin.uncertainty import Unknowns, parse_unknowns
 from twin.validate import (FieldError, InputError, choice, from_mapping, join, keys, located, mapping,
-                           number, sequence, text, vector)
+                           number, sequence, Switch, switch, text, vector)
 from twin.world.catalog import ANALYTIC, SCENE_NAMES, check_overrides
 from twin.world.settings import LightOverrides, RenderSettings
 from twin.yamlio import read_yaml
@@ -46,7 +46,7 @@ RENDER_KEYS = tuple(f.name for f in dataclasses.fields(RenderSettings) if f.name
 #: Experiment names become directory names.
 EXPERIMENT_FORBID = "/\\"
 MAX_EVENTS = 1000
-WIDTH_RANGE = (8, 4096)
+WIDTH_RANGE = (8, 3700)   # the top: twin.world.renderer.WIDTH_MAX_PX, the widest lens atlas cv2.remap addresses
 
 
 class RunFileError(InputError):
@@ -188,14 +188,14 @@ class SceneEvent:
     """A scene event on the run's timeline: the lights switched 'off' or 'on' at an iteration."""
 
     iteration: int
-    lights: str
+    lights: Switch
 
     REQUIRED = ("iteration", "lights")
 
     def __post_init__(self):
         object.__setattr__(self, "iteration", number(self.iteration, "iteration", lo=0, hi=MAX_ITERATIONS,
                                                      integer=True))
-        choice(self.lights, "lights", ("off", "on"))
+        object.__setattr__(self, "lights", switch(self.lights, "lights"))   # unquoted YAML on / off too
 
 
 @dataclass(frozen=True)

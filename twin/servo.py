@@ -39,6 +39,9 @@ from twin.validate import number, optional_number
 
 #: Largest iteration budget.
 MAX_ITERATIONS = 1_000_000
+#: Shortest frame period (s): 10 kHz, far beyond any camera; the plant integrates each twist over
+#: it, and shorter periods only make the steps vanish against the pose's float precision.
+FRAME_PERIOD_MIN_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,7 @@ class LoopConfig:
             object.__setattr__(self, name, v)
 
         put("max_iterations", number(self.max_iterations, "max_iterations", lo=1, hi=MAX_ITERATIONS, integer=True))
-        put("frame_period_s", number(self.frame_period_s, "frame_period_s", lo=0.0, lo_open=True, hi=10.0, unit="s"))
+        put("frame_period_s", number(self.frame_period_s, "frame_period_s", lo=FRAME_PERIOD_MIN_S, hi=10.0, unit="s"))
         put("stall_window", number(self.stall_window, "stall_window", lo=0, hi=MAX_ITERATIONS, integer=True))
         put("stall_rel", number(self.stall_rel, "stall_rel", lo=0.0, hi=1.0, hi_open=True))
         put("stall_motion_m", number(self.stall_motion_m, "stall_motion_m", lo=0.0, hi=10.0, unit="m"))

@@ -68,13 +68,14 @@ class FieldError(ValueError):
         super().__init__(self.describe(field))
 
     def describe(self, field: str | None = None) -> str:
-        got = "" if self.value is _MISSING else f", got {show(self.value)}"
-        return f"{field or self.field}: expected {self.expected}{got}"
+        return f"{field or self.field}: {self.detail}"
 
     @property
     def detail(self) -> str:
         """'expected ..., got ...' without the field name."""
         got = "" if self.value is _MISSING else f", got {show(self.value)}"
+        if isinstance(self.value, bool) and "true or false" not in self.expected:
+            got += " (YAML reads an unquoted yes / no / on / off as true / false: quote the word, e.g. 'off')"
         return f"expected {self.expected}{got}"
 
 
@@ -135,6 +136,17 @@ def boolean(value, field: str) -> bool:
     if isinstance(value, bool) or type(value).__name__ == "bool_":
         return bool(value)
     raise FieldError(field, "true or false", value)
+
+
+class Switch(str):
+    """A field annotation: 'on' or 'off' (:func:`switch`)."""
+
+
+def switch(value, field: str) -> str:
+    """'on' or 'off'; YAML's unquoted on / off (read as true / false) mean the same."""
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return "on" if value else "off"
+    return choice(value, field, ("off", "on"))
 
 
 def vector(value, field: str, n: int, **kw) -> tuple:
@@ -230,6 +242,8 @@ def coerce(value, tp, field: str, source="", error: type[Exception] = InputError
         return number(value, field, integer=True)
     if tp is float:
         return number(value, field)
+    if tp is Switch:
+        return switch(value, field)
     if tp is str:
         return text(value, field)
     origin = typing.get_origin(tp)

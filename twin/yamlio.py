@@ -11,11 +11,15 @@ Limits, each refused with one line naming the file:
   expanded (an alias bomb, the "billion laughs", is refused before it is built);
 * a key given twice in one mapping (YAML would silently keep the last);
 * a mapping at the top.
+
+Numbers as a user writes them: ``1e-3``, ``1e1`` and ``-2E+5`` are floats (YAML 1.1, and so
+PyYAML, reads an exponent without a dot as a string).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -74,6 +78,11 @@ class _Loader(yaml.SafeLoader):
                                      f"{seen[key] + 1} and {k.start_mark.line + 1})")
                     seen[key] = k.start_mark.line
         return super().construct_mapping(node, deep=deep)
+
+
+#: Floats with an exponent but no dot (1e1, 1e-320, -2E+5), which YAML 1.1 leaves as strings.
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
+                              list("-+0123456789"))
 
 
 def _one_line(s: str, n: int = 160) -> str:

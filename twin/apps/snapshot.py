@@ -81,6 +81,7 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
 
 
 from twin.apps.cliutil import Finite, fail, input_errors  # noqa: E402 - the CLI's flag types
+from twin.runfile import WIDTH_RANGE  # noqa: E402
 from twin.world.catalog import SCENE_NAMES  # noqa: E402
 
 
@@ -90,7 +91,7 @@ from twin.world.catalog import SCENE_NAMES  # noqa: E402
               help="arm joint angles in degrees (default: the 'ready' configuration)")
 @click.option("--pose", nargs=6, type=Finite(), default=None, metavar="X Y Z RX RY RZ",
               help="free rig without the arm: T_world_flange, m and theta*u in degrees")
-@click.option("--width", default=200, show_default=True, type=click.IntRange(16, 4096), help="px per lens")
+@click.option("--width", default=200, show_default=True, type=click.IntRange(16, WIDTH_RANGE[1]), help="px per lens")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1), help="scene texture seed")
 @click.option("--calib", default=None, type=click.Path(dir_okay=False),
               help="rig calibration (default: $TWIN_CALIB or calib/insta360_one_x2.yaml)")

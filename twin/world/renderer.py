@@ -42,6 +42,7 @@ import numpy as np
 import pybullet as p
 
 from twin.records import LensImage
+from twin.validate import InputError
 from twin.world.client import camera_calls, camera_image
 from twin.world.settings import GREY_WEIGHTS, LightSettings, RenderSettings
 
@@ -66,6 +67,12 @@ _FACES = (
 # --------------------------------------------------------------------------------------------
 # Planning: which tiles to render for one camera, and the remap tables
 # --------------------------------------------------------------------------------------------
+#: Largest atlas side: cv2.remap's CV_16SC2 maps hold integer coordinates as int16 (SHRT_MAX).
+ATLAS_MAX_PX = 32767
+#: Largest width per lens whose atlas fits (measured on the shipped calibration: W = 3700 gives
+#: 30,167 px, W = 3800 already 33,588; docs/performance.md).
+WIDTH_MAX_PX = 3700
+
 
 
 @dataclass
@@ -220,6 +227,10 @@ def plan_lens(camera, settings: RenderSettings, overhead_px: float = CALL_OVERHE
             map_y[ii] = (r[sel] - row0 + y_cursor).astype(np.float32)
             y_cursor += h
             atlas_w = max(atlas_w, w)
+    if y_cursor > ATLAS_MAX_PX or atlas_w > ATLAS_MAX_PX:
+        raise InputError(f"width: {W} px per lens needs a lens atlas of {y_cursor} x {atlas_w} px, more than the "
+                         f"{ATLAS_MAX_PX} px cv2.remap's fixed-point maps address: use a width of at most "
+                         f"{WIDTH_MAX_PX} px")
     mx, my = map_x.reshape(H, W), map_y.reshape(H, W)
     m1, m2 = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=False)
     content = valid.reshape(H, W)

@@ -45,7 +45,7 @@ LOCK = ".lock"
 #: What a run writes into its directory (removed when a new run takes the directory over).
 RUN_FILES = (SUMMARY, TRACE, RECORDING, *(f"{IMAGES}/{k}.png" for k in IMAGE_KEYS))
 #: Subdirectories a run (or its analysis) writes, removed with it.
-RUN_SUBDIRS = (f"{RECORDING}.d", "analysis")
+RUN_SUBDIRS = (f"{RECORDING}.d", "analysis", "counterfactual")
 
 
 class OutputError(InputError):

@@ -142,7 +142,7 @@ def test_file_size_limit_ends_the_run_at_once_with_an_error_summary(tmp_path):
 
 # ---------------------------------------------------------------------------------- full disk
 def test_full_disk_is_one_line_and_the_summary_says_error(tmp_path):
-    with tmpfs(tmp_path / "small", "2m") as disk:
+    with tmpfs(tmp_path / "small", "512k") as disk:
         proc = twin("replay", run_file(tmp_path, max_iterations=2000, checkpoint_every=50), "--out", disk / "out")
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 2, err
@@ -260,8 +260,11 @@ def test_a_replay_stopped_between_its_methods_exits_with_the_signal(tmp_path, si
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_verb_without_a_run_exits_with_the_signal(tmp_path, sig, code):
-    proc = twin("snapshot", "--scene", "house", "--width", "1000", "--out", tmp_path / "s.png")
-    time.sleep(5.0)                                         # in the render (W = 1000: ~11 s in all)
+    proc = twin("snapshot", "--scene", "house", "--width", "1600", "--out", tmp_path / "s.png")
+    for line in proc.stderr:                                # pybullet is imported when the world opens
+        if "pybullet build time" in line:
+            break
+    time.sleep(1.0)                                         # in the render (W = 1600: ~20 s more)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
@@ -278,3 +281,27 @@ def test_a_width_beyond_the_widest_atlas_is_one_line(tmp_path, verb):
             "snapshot": ["snapshot", "--out", str(tmp_path / "s.png")]}[verb]
     r = CliRunner().invoke(cli, [*args, "--width", str(WIDTH_MAX_PX + 1)])
     assert r.exit_code == 2 and f"{WIDTH_MAX_PX}" in r.output and "Traceback" not in r.output, r.output
+
+
+def test_the_final_summary_is_written_after_the_recording_is_whole(tmp_path, monkeypatch):
+    """The order that makes a kill at any moment safe: when a summary that says the run ended is
+    written, recording.rrd is already joined and verifies (a kill between the two leaves the
+    checkpoint summary, 'incomplete')."""
+    import twin.sinks.summary as summary_sink
+    from twin.apps.run import execute
+    from twin.runfile import load_run
+
+    seen = []
+    real = summary_sink.write_summary
+
+    def spy(run_dir, s):
+        rec = run_dir / "recording.rrd"
+        seen.append((s.outcome, rec.is_file()))
+        if s.outcome != "incomplete":
+            verify(rec)
+        return real(run_dir, s)
+
+    monkeypatch.setattr(summary_sink, "write_summary", spy)
+    s = execute(load_run(run_file(tmp_path, max_iterations=12)), "dhpvs", tmp_path / "o", progress=False)
+    assert s.outcome == "max_iterations"
+    assert seen == [("incomplete", False), ("incomplete", False), ("max_iterations", True)]

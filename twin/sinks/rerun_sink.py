@@ -69,6 +69,8 @@ JPEG_QUALITY = 80
 #: Rerun batches what is logged into chunks at most this often (its default is 0.2 s: ~3 iterations
 #: per chunk, whose per-chunk overhead then outweighs the scalars in it).
 FLUSH_TICK_S = 2.0
+#: Iterations per recording segment of a run without checkpoints.
+SEGMENT_EVERY = 50
 VEL_NAMES = ("vx", "vy", "vz", "wx", "wy", "wz")
 LENS = ("c1", "c2")
 IMAGE_KINDS = ("current", "desired", "difference")
@@ -174,7 +176,8 @@ class RerunSink(Sink):
             named-frame transforms (``rerun.urdf.UrdfJoint.compute_transform``). Default: the
             ``robot`` of the run's view.
         trajectory_every: re-log the trajectory strip every this many iterations.
-        checkpoint_every: write a finished segment every this many iterations (0: only at the end).
+        checkpoint_every: write a finished segment every this many iterations (0: every
+            :data:`SEGMENT_EVERY`, so that the stream never holds more than that in memory).
     """
 
     def __init__(self, path, name: str = "run", robot=None, trajectory_every: int = 10, background: bool = True,
@@ -191,7 +194,7 @@ class RerunSink(Sink):
                                       batcher_config=rr.ChunkBatcherConfig(flush_tick=FLUSH_TICK_S, flush_num_bytes=4 << 20))
         self._stream = self.rec.binary_stream()
         self._n_segments = 0
-        self.checkpoint_every = int(checkpoint_every)
+        self.checkpoint_every = int(checkpoint_every) or SEGMENT_EVERY
         self._steps = 0
         self.robot = robot
         self.people = {}

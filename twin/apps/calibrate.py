@@ -24,7 +24,7 @@ from twin import calibration as cal
 from twin.apps.ensemble_report import GROUPS, load_cells, outcome_class
 from twin.records import OUTCOME_GROUP as GROUP_OF
 from twin.records import PAPER_OUTCOME_GROUP as PAPER_GROUP
-from twin.rundir import write_text
+from twin.rundir import save_figure, write_text
 from twin.uncertainty import Unknowns, parse_unknowns
 from twin.validate import InputError
 
@@ -594,8 +594,7 @@ def posterior_figure(path: Path, res: dict) -> None:
         ax.axis("off")
     axes.flat[0].legend(fontsize=5)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def dumps(res: dict) -> str:

@@ -35,7 +35,7 @@ import click
 from twin.apps.campaign import CampaignRun, exit_status, free_space, report_line, run_runs, sample_poses, start_ok
 from twin.campaign_store import domain_bin, domain_run_id
 from twin.campaignfile import CampaignError, CampaignSpec, config_hash, load_campaign, run_spec
-from twin.rundir import write_text
+from twin.rundir import save_figure, write_text
 
 #: Bump when the start sampling changes (part of the domain's config hash: old stores are not resumed).
 DOMAIN_VERSION = "twin-domain/1"
@@ -248,8 +248,7 @@ def figure(path: Path, cells, dom) -> None:
     axes[0][0].set_ylabel("convergence rate (CS), 95 % Wilson")
     axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def build_domain(out_dir, png: bool = True) -> str:

@@ -16,7 +16,8 @@ Outcomes:
     violation      the plant reported a joint / workspace / collision limit (record attached)
     degenerate     L_Theta rank-deficient or non-finite: no twist was sent to the plant
     interrupted    SIGINT / SIGTERM (or a stop request) before any of the above
-    error          an exception escaped (re-raised after the sinks have closed the run)
+    error          an exception escaped, also from a sink (an output that cannot be written ends
+                   the run at once): re-raised after the sinks have closed the run
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import signal
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -38,6 +39,9 @@ from twin.validate import number, optional_number
 
 #: Largest iteration budget.
 MAX_ITERATIONS = 1_000_000
+#: Shortest frame period (s): 10 kHz, far beyond any camera; the plant integrates each twist over
+#: it, and shorter periods only make the steps vanish against the pose's float precision.
+FRAME_PERIOD_MIN_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -76,7 +80,7 @@ class LoopConfig:
             object.__setattr__(self, name, v)
 
         put("max_iterations", number(self.max_iterations, "max_iterations", lo=1, hi=MAX_ITERATIONS, integer=True))
-        put("frame_period_s", number(self.frame_period_s, "frame_period_s", lo=0.0, lo_open=True, hi=10.0, unit="s"))
+        put("frame_period_s", number(self.frame_period_s, "frame_period_s", lo=FRAME_PERIOD_MIN_S, hi=10.0, unit="s"))
         put("stall_window", number(self.stall_window, "stall_window", lo=0, hi=MAX_ITERATIONS, integer=True))
         put("stall_rel", number(self.stall_rel, "stall_rel", lo=0.0, hi=1.0, hi_open=True))
         put("stall_motion_m", number(self.stall_motion_m, "stall_motion_m", lo=0.0, hi=10.0, unit="m"))
@@ -112,6 +116,15 @@ class StopFlag:
 
     def is_set(self) -> bool:
         return self._event.is_set()
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's code of the stop: 128 + the signal's number (130 SIGINT, 143 SIGTERM); 0 when
+        not stopped by a signal."""
+        try:
+            return 128 + int(signal.Signals[self.signal_name]) if self.is_set() else 0
+        except KeyError:
+            return 0
 
 
 @contextmanager
@@ -209,9 +222,6 @@ def run_loop(
         needs_ranges: hand the servo the acquisition's range maps (else None).
     """
     stop = stop or StopFlag()
-    if info is not None:
-        for s in sinks:
-            s.on_start(info)
     stall = _Stall(config.stall_window, config.stall_rel, config.min_iterations,
                    config.stall_motion_m, config.stall_motion_deg)
     totals = {"acquire": 0.0, "control": 0.0, "plant": 0.0, "sinks": 0.0}
@@ -221,7 +231,11 @@ def run_loop(
     it = 0
     T = np.asarray(plant.rig_pose(), dtype=float)
     stepped = getattr(plant, "command", "velocity") == "step"
+    failure = None
     try:
+        if info is not None:
+            for s in sinks:
+                s.on_start(info)
         for it in range(config.max_iterations):
             if stop.is_set():
                 outcome, reason = "interrupted", f"interrupted by {stop.signal_name}"
@@ -301,6 +315,7 @@ def run_loop(
         outcome, reason = "interrupted", "interrupted by KeyboardInterrupt"
     except BaseException as exc:
         outcome, reason = "error", f"{type(exc).__name__}: {exc}"
+        failure = exc
         raise
     finally:
         T_final = np.asarray(plant.rig_pose(), dtype=float)
@@ -314,12 +329,14 @@ def run_loop(
             would_have_stopped=None if crossing is None else crossing.to_dict(),
         )
         first = None
-        for s in sinks:                 # every sink closes its outputs, even if another one fails
+        for s in sinks:                 # every sink closes its outputs, even if another one fails ...
             try:
                 s.on_end(result)
             except BaseException as exc:  # noqa: BLE001 - re-raised below, after the others
                 first = first or exc
-        if first is not None:
+                if result.outcome != "error":   # ... and the later ones (the summary) say it did
+                    result = replace(result, outcome="error", reason=f"{type(exc).__name__}: {exc}")
+        if first is not None and failure is None:
             raise first
     return result
 

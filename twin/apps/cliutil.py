@@ -36,6 +36,24 @@ def fail(msg: str):
     sys.exit(2)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a run (a run routes it to its stop flag): unwinds like Ctrl-C, exit 143."""
+
+
+def raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def interrupt_code(exc: BaseException) -> int:
+    """The exit code of an interrupt: 143 for SIGTERM (:class:`Terminated`, also as the cause of
+    click's Abort), 130 for SIGINT."""
+    while exc is not None:
+        if isinstance(exc, Terminated):
+            return 143
+        exc = exc.__cause__ or exc.__context__
+    return 130
+
+
 def input_errors() -> tuple:
     """The exceptions that mean bad input (one line, exit 2)."""
     from twin.validate import InputError

@@ -81,6 +81,7 @@ def snapshot_image(scene: str = "lab", joints_deg=None, pose=None, width: int = 
 
 
 from twin.apps.cliutil import Finite, fail, input_errors  # noqa: E402 - the CLI's flag types
+from twin.runfile import WIDTH_RANGE  # noqa: E402
 from twin.world.catalog import SCENE_NAMES  # noqa: E402
 
 
@@ -90,7 +91,7 @@ from twin.world.catalog import SCENE_NAMES  # noqa: E402
               help="arm joint angles in degrees (default: the 'ready' configuration)")
 @click.option("--pose", nargs=6, type=Finite(), default=None, metavar="X Y Z RX RY RZ",
               help="free rig without the arm: T_world_flange, m and theta*u in degrees")
-@click.option("--width", default=200, show_default=True, type=click.IntRange(16, 4096), help="px per lens")
+@click.option("--width", default=200, show_default=True, type=click.IntRange(16, WIDTH_RANGE[1]), help="px per lens")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1), help="scene texture seed")
 @click.option("--calib", default=None, type=click.Path(dir_okay=False),
               help="rig calibration (default: $TWIN_CALIB or calib/insta360_one_x2.yaml)")
@@ -104,9 +105,7 @@ from twin.world.catalog import SCENE_NAMES  # noqa: E402
 def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, renderer):
     """Write one acquisition as c1 | c2 side by side (height = width per lens, 0 outside the
     fisheye circles)."""
-    import cv2
-
-    from twin.rundir import OutputError, make_dir
+    from twin.rundir import make_dir, write_png
     from twin.world.settings import RenderSettings
 
     try:
@@ -115,11 +114,7 @@ def snapshot(scene, joints, pose, width, seed, calib, time_s, iteration, out, re
         make_dir(Path(out).parent)
         img = snapshot_image(scene, joints if joints else None, pose if pose else None, width, seed, calib,
                              time_s, iteration, settings=RenderSettings(renderer=renderer, light=None))
-        ok, buf = cv2.imencode(".png", img)
-        try:
-            Path(out).write_bytes(buf.tobytes())
-        except OSError as exc:
-            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
+        write_png(out, img)
     except input_errors() as exc:
         fail(str(exc))
     click.echo(f"wrote {out} ({img.shape[1]}x{img.shape[0]}, scene {scene}, seed {seed})", err=True)

@@ -25,3 +25,20 @@ uncertain:
   # real one's look (paint sheen, highlights, cables) is not measured. Left out of s and L (feature.self_mask, the default) its
   # pixels cannot pull the law; counted, as the paper's code counts every pixel, they do as the twin draws them.
   feature.self_mask: {choice: [true, false]}
+  # The arm's paint: Doosan sells the A0509 white and blue (robots/a0509/README.md); which one the paper's
+  # arm wore is not said. Both are the vendor's colours on the vendor's meshes.
+  scene.params.arm_finish: {choice: [white, blue]}
+  # The loop's gain: the run files stream velocities at 30 Hz with lambda = 15 1/s, half a Gauss-Newton step
+  # per image; the authors' code moved a quarter of a step per image (gain 0.8 x 0.3 s), its later launch file
+  # has lambda = 0.9 (reference implementations). A step fraction of 0.2-0.6 per image at 30 Hz: 6-18 1/s.
+  control.gain: {uniform: [6.0, 18.0]}
+  # One frame of command latency or none: the controller may apply image k's twist while image k+1 is taken.
+  plant.latency_frames: {choice: [0, 1]}
+  # The twin's own limits (twin/safety.py), which the paper does not give and the real controller's
+  # singularity handling does not tell: the manipulability bound from 1.4 % to 14 % of the `ready` value
+  # (0.074 m^3; the default 0.005 is 7 %), collision margins from touching to 2 cm around Doosan's already
+  # conservative capsules, and the lens height over the table from 0 to 10 cm.
+  safety.manipulability_min: {uniform: [0.001, 0.01]}
+  safety.env_collision_margin_m: {uniform: [0.0, 0.02]}
+  safety.self_collision_margin_m: {uniform: [0.0, 0.02]}
+  safety.min_height_table_m: {uniform: [0.0, 0.1]}

@@ -31,7 +31,7 @@ BAD = [
     (["plant", "kind"], "boat", r"plant\.kind"),
     (["plant", "desired_joints_deg"], [0, 0, 0], r"plant\.desired_joints_deg.*6 numbers"),
     (["methods"], ["dhpvs", "ibvs"], r"methods\[1\]"),
-    (["camera", "width"], -5, r"camera\.width.*integer in \[8, 4096\]"),
+    (["camera", "width"], -5, r"camera\.width.*integer in \[8, 3700\]"),
     (["control", "gain"], 0, r"control.*gain"),
     (["control", "law"], "newton", r"control.*law"),
     (["loop", "max_iterations"], 2.5, r"loop\.max_iterations.*integer"),

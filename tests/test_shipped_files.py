@@ -40,12 +40,15 @@ def test_campaign_file_runs(tmp_path, path, renderer):
 
 
 def test_the_real_cell_file_holds_the_camera_once():
-    """Every real run file names runs/real/cell.yaml; the camera, sensor and the arm's look are declared
-    there once and nowhere else; each file keeps its own q*, texture and seed."""
+    """Every real run file names runs/real/cell.yaml; the camera, sensor, the arm's look, the loop's gain
+    and latency and the twin's limits are declared there once and nowhere else; each file keeps its own
+    q*, texture and seed."""
     from twin.runfile import load_run
 
     shared = {"sensor.vignetting_strength", "sensor.defocus_sigma_px", "sensor.ae_target_dn",
-              "sensor.ae_time_constant_s", "sensor.lens_gain.1", "feature.self_mask"}
+              "sensor.ae_time_constant_s", "sensor.lens_gain.1", "feature.self_mask", "scene.params.arm_finish",
+              "control.gain", "plant.latency_frames", "safety.manipulability_min", "safety.env_collision_margin_m",
+              "safety.self_collision_margin_m", "safety.min_height_table_m"}
     for p in RUN_FILES:
         spec = load_run(p)
         assert spec.cell is not None and spec.cell.ref == "cell.yaml", p

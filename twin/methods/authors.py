@@ -35,7 +35,7 @@ from twin.camera import point_interaction_rows
 from twin.control import ControlConfig, normal_equations
 from twin.geometry import invert, twist_transform
 from twin.methods.base import Linearization, make_options, solve_step
-from twin.photometric import BLUR_MAX_PX, BORDER_MAX_PX, FeatureConfig, image_gradients, keep_image, preprocess
+from twin.photometric import BLUR_MAX_PX, BORDER_MAX_PX, FeatureConfig, image_gradients, keep_images, preprocess
 from twin.validate import boolean, choice, number
 
 Y_SCALES = ("av", "au")
@@ -172,11 +172,11 @@ class AuthorsServo:
         return np.concatenate([lf.interaction_T(p) for lf, p in zip(self.lenses, at)], axis=1)
 
     def _keep(self, exclude):
-        if exclude is None or all(exclude[i] is None for i in self.lenses_used):
+        keeps = keep_images(exclude, self.lenses_used, self._keep_config)
+        if keeps is None:
             return None
-        return np.concatenate([np.ones(lf.n_pixels, np.float32) if exclude[i] is None
-                               else keep_image(exclude[i], self._keep_config).reshape(-1)[lf.flat_index]
-                               for lf, i in zip(self.lenses, self.lenses_used)])
+        return np.concatenate([np.ones(lf.n_pixels, np.float32) if k is None else k.reshape(-1)[lf.flat_index]
+                               for lf, k in zip(self.lenses, keeps)])
 
     def linearize(self, images, ranges=None) -> Linearization:
         pre = self.preprocess(images)
